@@ -1,0 +1,1 @@
+"""AquaShield command line."""

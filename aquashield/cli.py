@@ -1,0 +1,126 @@
+"""``aquashield``: one command line for the toolchain.
+
+Subcommands so far: ``fmu build``, ``fmu info``, ``bench sim``, ``demo``. Later issues
+add ``train``, ``verify``, ``sitl`` and ``run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _cmd_fmu_build(args: argparse.Namespace) -> int:
+    from sim_fmu.build import build_fmu
+
+    path = build_fmu(Path(args.out), args.boats)
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_fmu_info(args: argparse.Namespace) -> int:
+    from fmpy import read_model_description
+
+    from sim_fmu.build import cached_fmu
+
+    path = Path(args.fmu) if args.fmu else cached_fmu(args.boats)
+    if not path.is_file():
+        print(f"error: {path} does not exist; build it with `aquashield fmu build --out DIR`", file=sys.stderr)
+        return 2
+    md = read_model_description(str(path))
+    variables = md.modelVariables
+    boats = sum(v.name.endswith(".leftPower") for v in variables)
+    print(f"{path}\n  FMI {md.fmiVersion} Co-Simulation, model '{md.modelName}', GUID {md.guid}")
+    print(f"  {boats} boat(s), {len(variables)} variables; {md.description}")
+    print(f"  default experiment: 0 .. {md.defaultExperiment.stopTime} s, step {md.defaultExperiment.stepSize} s")
+    print("\n  parameters (global):")
+    for v in variables:
+        if v.causality == "parameter" and "[" not in v.name:
+            unit = f" {v.unit}" if getattr(v, "unit", None) else ""
+            print(f"    {v.name:<24} = {v.start}{unit:<6}  {v.description}")
+    print("    circle[i].north/east/radius, box[i].north/east/halfLength/halfWidth/angle: obstacles")
+    print("\n  per boat k (boat[k].<name>):")
+    for v in variables:
+        if v.name.startswith("boat[0]."):
+            print(f"    {v.causality:<7} {v.name.removeprefix('boat[0].'):<18} {v.description}")
+    return 0
+
+
+def _cmd_bench_sim(args: argparse.Namespace) -> int:
+    from sim_fmu.bench import run_bench
+
+    result = run_bench(args.boats, args.seconds, args.scenario)
+    print(result.table())
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from sim_fmu.demo import run_demo
+
+    summary = run_demo(args.out, args.scenario, args.episodes, args.seed, progress=not args.quiet)
+    print(summary.text())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="aquashield", description="Safe deployment of deep-RL policies on aquatic drones.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    fmu = sub.add_parser("fmu", help="build and inspect the AquaDrone FMU")
+    fsub = fmu.add_subparsers(dest="fmu_command", required=True)
+    b = fsub.add_parser("build", help="write AquaDrone.fmu (FMI 2.0 Co-Simulation) for other FMI tools")
+    b.add_argument("--out", default="dist", help="output folder (default: dist)")
+    b.add_argument("--boats", type=_positive_int, default=1, help="boats per FMU instance (default: 1)")
+    b.set_defaults(func=_cmd_fmu_build)
+    i = fsub.add_parser("info", help="print the FMU's parameters and per-boat variables")
+    i.add_argument("fmu", nargs="?", help="an FMU file (default: the cached build)")
+    i.add_argument("--boats", type=_positive_int, default=1, help="boats of the cached build (default: 1)")
+    i.set_defaults(func=_cmd_fmu_info)
+
+    bench = sub.add_parser("bench", help="benchmarks that print their figures")
+    bsub = bench.add_subparsers(dest="bench_command", required=True)
+    s = bsub.add_parser("sim", help="simulation throughput: C harness, Python fast path, vector env")
+    s.add_argument("--boats", type=_positive_int, default=64, help="boats in the batched runs (default: 64)")
+    s.add_argument("--seconds", type=float, default=3.0, help="minimum duration of each measurement (default: 3)")
+    s.add_argument("--scenario", default="training", help="scenario name or TOML path (default: training)")
+    s.set_defaults(func=_cmd_bench_sim)
+
+    d = sub.add_parser("demo", help="run a simulated tour and write a trajectory plot")
+    d.add_argument("--scenario", default="evaluation", help="scenario name or TOML path (default: evaluation)")
+    d.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default: one tour of the targets)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the run (default: 0)")
+    d.add_argument("--out", default="demo_output", help="output folder (default: demo_output)")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=_cmd_demo)
+    return p
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from sim_fmu.build import BuildError
+    from sim_fmu.fmu import FmuError
+    from sim_fmu.scenario import ScenarioError
+
+    try:
+        return args.func(args)
+    except (ScenarioError, FmuError, BuildError, ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

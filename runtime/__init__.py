@@ -1,0 +1,1 @@
+"""Onboard runtime daemon (built by issue 6; nothing here yet)."""

@@ -1,0 +1,125 @@
+"""The observation and action contracts: the one implementation every component uses.
+
+The environment, the verifier's properties and the onboard runtime all read these
+definitions; nothing else in the project builds an observation. The module needs
+only NumPy.
+
+Observation (17 float32):
+  ``obs[0..14]``  lidar ranges / max range, clipped to [0, 1], left to right: ray ``i``
+                  points +90 deg - i*180/14 deg from the bow (i=0 port abeam, i=7 dead
+                  ahead, i=14 starboard abeam);
+  ``obs[15]``     target distance / distance normaliser (arena diagonal by default),
+                  clipped to [0, 1];
+  ``obs[16]``     target bearing relative to the heading / pi, in [-1, 1], positive when
+                  the target lies to starboard.
+
+Actions: discrete index 0..6 = Strong Right, Right, Weak Right, Straight, Weak Left,
+Left, Strong Left, mapped by :data:`DISCRETE_MOTOR_TABLE` to (left, right) motor power;
+continuous = (left, right) motor power in [0, 1] (forward only, as in the paper).
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum, IntEnum
+
+import numpy as np
+
+N_RAYS = 15
+N_OBS = N_RAYS + 2
+OBS_DISTANCE = N_RAYS
+OBS_BEARING = N_RAYS + 1
+RAY_ANGLES_DEG = tuple(90.0 - i * 180.0 / (N_RAYS - 1) for i in range(N_RAYS))
+"""Ray directions from the bow, positive to port (the contract's left-to-right order)."""
+
+OBS_LOW = np.array([0.0] * (N_RAYS + 1) + [-1.0], np.float32)
+OBS_HIGH = np.ones(N_OBS, np.float32)
+
+
+class ActionMode(Enum):
+    DISCRETE = "discrete"
+    """Seven steering actions (value-based agents)."""
+    CONTINUOUS = "continuous"
+    """Two motor powers in [0, 1] (policy-gradient agents)."""
+
+
+class Action(IntEnum):
+    STRONG_RIGHT = 0
+    RIGHT = 1
+    WEAK_RIGHT = 2
+    STRAIGHT = 3
+    WEAK_LEFT = 4
+    LEFT = 5
+    STRONG_LEFT = 6
+
+
+DISCRETE_MOTOR_TABLE = np.array([
+    [1.00, 0.00],  # Strong Right: port motor only
+    [1.00, 0.35],  # Right
+    [1.00, 0.70],  # Weak Right
+    [1.00, 1.00],  # Straight, full ahead (about 3 m/s)
+    [0.70, 1.00],  # Weak Left
+    [0.35, 1.00],  # Left
+    [0.00, 1.00],  # Strong Left: starboard motor only
+], np.float64)
+"""(left, right) motor power of each discrete action; turning right means more port thrust."""
+
+
+def wrap_pi(angle_rad: np.ndarray) -> np.ndarray:
+    """Maps angles to [-pi, pi)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def target_geometry(north_m: np.ndarray, east_m: np.ndarray, heading_rad: np.ndarray,
+                    target_north_m: np.ndarray, target_east_m: np.ndarray,
+                    out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (m) and bearing relative to the heading (rad, in [-pi, pi), + to starboard)
+    of the target; ``out`` = (distance, bearing) buffers to fill instead of allocating."""
+    dist, bear = out if out is not None else (np.empty(np.shape(north_m)), np.empty(np.shape(north_m)))
+    dn = np.subtract(target_north_m, north_m)
+    de = np.subtract(target_east_m, east_m)
+    np.hypot(dn, de, out=dist)
+    np.arctan2(de, dn, out=bear)
+    bear -= heading_rad
+    bear += math.pi
+    np.remainder(bear, 2.0 * math.pi, out=bear)
+    bear -= math.pi
+    return dist, bear
+
+
+def build_observation(lidar_m: np.ndarray, lidar_range_m: float, distance_m: np.ndarray,
+                      bearing_rad: np.ndarray, distance_max_m: float,
+                      out: np.ndarray | None = None) -> np.ndarray:
+    """The contract's observation for a batch: lidar ``(N, 15)`` in metres, distance and
+    bearing ``(N,)``; returns (or fills) an ``(N, 17)`` float32 array."""
+    if lidar_m.ndim != 2 or lidar_m.shape[1] != N_RAYS:
+        raise ValueError(f"lidar_m.shape={lidar_m.shape}; expected (N, {N_RAYS}) ranges in metres")
+    if out is None:
+        out = np.empty((lidar_m.shape[0], N_OBS), np.float32)
+    np.multiply(lidar_m, 1.0 / lidar_range_m, out=out[:, :N_RAYS], casting="unsafe")
+    np.multiply(distance_m, 1.0 / distance_max_m, out=out[:, OBS_DISTANCE], casting="unsafe")
+    np.multiply(bearing_rad, 1.0 / math.pi, out=out[:, OBS_BEARING], casting="unsafe")
+    np.minimum(out, OBS_HIGH, out=out)
+    np.maximum(out, OBS_LOW, out=out)
+    return out
+
+
+def motor_powers(action: np.ndarray, mode: ActionMode) -> np.ndarray:
+    """(N, 2) motor powers for a batch of actions, validated against the contract."""
+    a = np.asarray(action)
+    if mode is ActionMode.DISCRETE:
+        if a.dtype.kind not in "iu":
+            raise ValueError(f"discrete actions must be integers in 0..6, got dtype {a.dtype}")
+        a = a.reshape(-1)
+        try:
+            if a.size and a.min() < 0:
+                raise IndexError
+            return DISCRETE_MOTOR_TABLE.take(a, axis=0)
+        except IndexError:
+            raise ValueError(f"discrete action out of range: {a[(a < 0) | (a > 6)]}; "
+                             "valid actions are 0..6") from None
+    a = a.astype(np.float64, copy=False).reshape(-1, 2)
+    if not np.isfinite(a).all():
+        raise ValueError(f"continuous action contains non-finite values: {a[~np.isfinite(a).all(1)]}; "
+                         "motor powers must be numbers in [0, 1]")
+    return np.clip(a, 0.0, 1.0)

@@ -1,0 +1,175 @@
+"""The navigation task over a batch of FMU boats: targets, observations, rewards, resets.
+
+:class:`NavTask` is the single implementation of the task; :class:`~sim_fmu.env.AquaticNavEnv`
+runs it with one boat and :class:`~sim_fmu.vector_env.AquaticNavVectorEnv` with many, so
+both environments behave identically per boat.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim_fmu.contract import N_OBS, N_RAYS, ActionMode, build_observation, motor_powers, target_geometry
+from sim_fmu.fmu import LIDAR_FIELDS, BatchFmu, ResetRequest
+from sim_fmu.scenario import Scenario, StartMode, TargetMode
+
+CONTROL_PERIOD_S = 0.1
+"""10 Hz decision rate, as in the paper."""
+TASK_FIELDS = (*LIDAR_FIELDS, "north", "east", "heading", "surgeSpeed", "clearance")
+
+
+@dataclass
+class StepResult:
+    """Per-boat arrays of one task step (views into the task's buffers)."""
+
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    is_success: np.ndarray
+    collision: np.ndarray
+    distance_m: np.ndarray
+
+
+class NavTask:
+    """The mapless navigation task of the paper on ``n_boats`` independent boats."""
+
+    def __init__(self, scenario: Scenario, n_boats: int, action_mode: ActionMode,
+                 fmu_path: str | Path | None = None):
+        self.scenario = scenario
+        self.n = n_boats
+        self.action_mode = action_mode
+        from sim_fmu import build
+
+        path = fmu_path if fmu_path is not None else build.cached_fmu(n_boats)
+        self.fmu = BatchFmu(path, scenario.fmu_parameters(), fields=TASK_FIELDS, step_size_s=CONTROL_PERIOD_S)
+        if self.fmu.n_boats != n_boats:
+            self.fmu.close()
+            raise ValueError(f"FMU {path} holds {self.fmu.n_boats} boats, the task needs {n_boats}")
+        o = self.fmu.out_index
+        self._lidar = self.fmu.outputs[:, o["lidar[0]"]:o["lidar[0]"] + N_RAYS]
+        self._north, self._east = self.fmu.outputs[:, o["north"]], self.fmu.outputs[:, o["east"]]
+        self._heading, self._clearance = self.fmu.outputs[:, o["heading"]], self.fmu.outputs[:, o["clearance"]]
+        self.targets = np.zeros((n_boats, 2))
+        self._target_n, self._target_e = self.targets[:, 0], self.targets[:, 1]
+        self._dist, self._bear = np.zeros(n_boats), np.zeros(n_boats)
+        self._reward, self._scratch_f = np.zeros(n_boats), np.zeros(n_boats)
+        self._collided, self._reached = np.zeros(n_boats, bool), np.zeros(n_boats, bool)
+        self._terminated, self._truncated = np.zeros(n_boats, bool), np.zeros(n_boats, bool)
+        self._scratch_b = np.zeros(n_boats, bool)
+        self.obs = np.zeros((n_boats, N_OBS), np.float32)
+        self.prev_distance = np.zeros(n_boats)
+        self.episode_steps = np.zeros(n_boats, np.int64)
+        self.limit_steps = round(scenario.episode.time_limit_s / CONTROL_PERIOD_S)
+        self._start_index = np.zeros(n_boats, np.int64)
+        self._target_index = np.zeros(n_boats, np.int64)
+        self.last_success = np.zeros(n_boats, bool)
+        r = scenario.reward
+        self._scale, self._reach, self._crash = r.distance_scale_per_m, r.reach, r.collision
+        self._radius = scenario.targets.radius_m
+        self._range, self._dmax = scenario.sensors.lidar_range_m, scenario.distance_normaliser_m
+
+    def close(self) -> None:
+        self.fmu.close()
+
+    # ------------------------------------------------------------------ resets
+    def _start_pose(self, k: int, rng: np.random.Generator) -> tuple[float, float, float]:
+        st = self.scenario.start
+        if st.mode is StartMode.FIXED:
+            n, e, h = st.poses[self._start_index[k] % len(st.poses)]
+            self._start_index[k] += 1
+            return n, e, math.radians(h)
+        n, e = self.scenario.sample_free_point(rng, st.clearance_m)
+        return n, e, float(rng.uniform(-math.pi, math.pi))
+
+    def _new_target(self, k: int, rng: np.random.Generator, pos: tuple[float, float]) -> None:
+        t = self.scenario.targets
+        if t.mode is TargetMode.SEQUENCE:
+            self.targets[k] = t.points[self._target_index[k] % len(t.points)]
+            self._target_index[k] += 1
+        else:
+            self.targets[k] = self.scenario.sample_free_point(rng, t.clearance_m, pos, t.min_distance_m,
+                                                              t.max_distance_m)
+
+    def begin_episodes(self, boats: list[int], rngs: list[np.random.Generator], restart: list[bool]) -> bool:
+        """Starts a new episode on each listed boat.
+
+        ``restart[i]`` resets the boat's counters (a new seed); otherwise a boat whose last
+        episode succeeded keeps its pose when the scenario says so. Returns whether any boat
+        needs an FMU reset, which takes effect at the next :meth:`step` or :meth:`settle`.
+        """
+        requests = []
+        keep = self.scenario.episode.keep_pose_after_success
+        for k, rng, fresh in zip(boats, rngs, restart, strict=True):
+            if fresh:
+                self._start_index[k] = 0
+                self._target_index[k] = 0
+            if keep and self.last_success[k] and not fresh:
+                pos = (float(self._north[k]), float(self._east[k]))
+            else:
+                n, e, h = self._start_pose(k, rng)
+                requests.append(ResetRequest(k, n, e, h, int(rng.integers(0, 2**31 - 1))))
+                pos = (n, e)
+            self._new_target(k, rng, pos)
+            self.episode_steps[k] = 0
+            self.last_success[k] = False
+        self.fmu.request_resets(requests)
+        self._pending = [r.boat for r in requests]
+        return bool(requests)
+
+    def settle(self) -> None:
+        """Applies pending FMU resets with one step in which no boat moves."""
+        self.fmu.inputs[:] = 0.0
+        self.fmu.step()
+        self.refresh_observation()
+
+    def refresh_observation(self, boats: list[int] | None = None) -> None:
+        d, b = target_geometry(self._north, self._east, self._heading, self.targets[:, 0], self.targets[:, 1],
+                               out=(self._dist, self._bear))
+        build_observation(self._lidar, self._range, d, b, self._dmax, out=self.obs)
+        if boats is None:
+            self.prev_distance[:] = d
+        else:
+            self.prev_distance[boats] = d[boats]
+
+    # ------------------------------------------------------------------- step
+    def step(self, action: np.ndarray, resetting: np.ndarray | None = None) -> StepResult:
+        """Applies the actions, advances 0.1 s, and scores every boat.
+
+        Boats flagged in ``resetting`` are starting a new episode in this step (NEXT_STEP
+        autoreset): their action is ignored, they keep their previous motor commands, and
+        they report reward 0 and neither termination nor truncation. The returned arrays
+        are the task's buffers, overwritten by the next step.
+        """
+        powers = motor_powers(action, self.action_mode)
+        if resetting is None:
+            self.fmu.inputs[:] = powers
+        else:
+            keep = ~resetting
+            self.fmu.inputs[keep] = powers[keep]
+        self.fmu.step()
+        d, b = target_geometry(self._north, self._east, self._heading, self._target_n, self._target_e,
+                               out=(self._dist, self._bear))
+        obs = build_observation(self._lidar, self._range, d, b, self._dmax, out=self.obs)
+        collided = np.less_equal(self._clearance, 0.0, out=self._collided)
+        reached = np.less_equal(d, self._radius, out=self._reached)
+        reached &= np.greater(self._clearance, 0.0, out=self._scratch_b)
+        reward = np.subtract(self.prev_distance, d, out=self._reward)
+        reward *= self._scale
+        reward += np.multiply(reached, self._reach, out=self._scratch_f)
+        reward += np.multiply(collided, self._crash, out=self._scratch_f)
+        self.prev_distance[:] = d
+        self.episode_steps += 1
+        terminated = np.logical_or(reached, collided, out=self._terminated)
+        truncated = np.greater_equal(self.episode_steps, self.limit_steps, out=self._truncated)
+        truncated &= np.logical_not(terminated, out=self._scratch_b)
+        if resetting is not None:
+            reward[resetting] = 0.0
+            terminated[resetting] = truncated[resetting] = reached[resetting] = collided[resetting] = False
+            self.episode_steps[resetting] = 0
+        self.last_success[:] = reached
+        return StepResult(obs, reward, terminated, truncated, reached, collided, d)

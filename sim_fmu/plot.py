@@ -1,0 +1,94 @@
+"""Pictures of the arena: env frames (``rgb_array``) and trajectory PNGs.
+
+Axes follow the navigation convention: East to the right, North up.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sim_fmu.contract import RAY_ANGLES_DEG
+from sim_fmu.scenario import Scenario
+
+
+def _figure(size_in: float = 6.0):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(size_in, size_in), dpi=100)
+
+
+def _draw_arena(ax, scenario: Scenario) -> None:
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    a = scenario.arena
+    ax.add_patch(Rectangle((a.east_min_m, a.north_min_m), a.east_max_m - a.east_min_m,
+                           a.north_max_m - a.north_min_m, fill=True, fc="#e8f1fb", ec="#1f3b57", lw=2))
+    for c in scenario.circles:
+        ax.add_patch(Circle((c.east_m, c.north_m), c.radius_m, fc="#3a6ea5", ec="#1f3b57"))
+    for b in scenario.boxes:
+        ang = math.radians(b.angle_deg)
+        ax_n, ax_e = math.cos(ang), math.sin(ang)
+        corners = []
+        for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+            n = b.north_m + sx * b.half_length_m * ax_n - sy * b.half_width_m * ax_e
+            e = b.east_m + sx * b.half_length_m * ax_e + sy * b.half_width_m * ax_n
+            corners.append((e, n))
+        ax.add_patch(Polygon(corners, closed=True, fc="#3a6ea5", ec="#1f3b57"))
+    d = math.radians(scenario.sea.direction_deg)
+    cx, cy = a.east_min_m + 3.0, a.north_max_m - 3.0
+    ax.annotate("", xy=(cx + 2.5 * math.sin(d), cy + 2.5 * math.cos(d)), xytext=(cx, cy),
+                arrowprops={"arrowstyle": "->", "color": "#2a7f62", "lw": 2})
+    ax.text(cx, cy - 1.6, f"waves Hs {scenario.sea.hs_m:.2f} m", fontsize=7, color="#2a7f62", ha="left")
+    ax.set_xlim(a.east_min_m - 1, a.east_max_m + 1)
+    ax.set_ylim(a.north_min_m - 1, a.north_max_m + 1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("East (m)")
+    ax.set_ylabel("North (m)")
+
+
+def render_frame(scenario: Scenario, trail: Sequence[tuple[float, float]], heading_rad: float,
+                 target: tuple[float, float], lidar_m: np.ndarray) -> np.ndarray:
+    """An RGB frame (H, W, 3) of the arena, the boat's trail, its lidar and the target."""
+    fig = _figure(5.0)
+    ax = fig.add_subplot()
+    _draw_arena(ax, scenario)
+    n, e = trail[-1]
+    for ang, rng in zip(RAY_ANGLES_DEG, lidar_m, strict=True):
+        a = heading_rad - math.radians(ang)
+        ax.plot([e, e + rng * math.sin(a)], [n, n + rng * math.cos(a)], color="#f0a202", lw=0.6)
+    tr = np.asarray(trail)
+    ax.plot(tr[:, 1], tr[:, 0], color="#c1121f", lw=1.2)
+    ax.plot([target[1]], [target[0]], "o", color="#d62828", ms=8)
+    ax.plot([e], [n], marker=(3, 0, -math.degrees(heading_rad)), color="k", ms=10)
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def plot_trajectories(path: str | Path, scenario: Scenario, trajectories: Sequence[np.ndarray],
+                      targets: Sequence[tuple[float, float]], outcomes: Sequence[str], title: str) -> Path:
+    """Writes a PNG of trajectories ``(T, 2)`` (north, east), each ending in an outcome."""
+    fig = _figure(7.0)
+    ax = fig.add_subplot()
+    _draw_arena(ax, scenario)
+    colours = {"success": "#2a9d8f", "collision": "#d62828", "timeout": "#e9c46a"}
+    for tr, tg, out in zip(trajectories, targets, outcomes, strict=True):
+        ax.plot(tr[:, 1], tr[:, 0], color=colours.get(out, "k"), lw=1.3)
+        ax.plot([tg[1]], [tg[0]], "*", color="#d62828", ms=9)
+        ax.plot([tr[0, 1]], [tr[0, 0]], ".", color="k", ms=5)
+    for out, col in colours.items():
+        ax.plot([], [], color=col, label=out)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png")
+    tmp.replace(path)
+    return path

@@ -1,0 +1,415 @@
+"""Scenarios: arena, obstacles, start poses, targets, sea state and sensors, as TOML data.
+
+A scenario file maps one to one onto the frozen dataclasses below; every field has a
+unit in its name and a docstring. :func:`load_scenario` validates the whole file and
+reports the first bad key or value with the file name and the fix. Shipped scenarios
+live in ``sim_fmu/scenarios/`` and are loaded by name (``"training"``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from enum import Enum
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario file is malformed; the message names the file, the key and the fix."""
+
+
+class StartMode(Enum):
+    RANDOM = "random"
+    """Uniform obstacle-free position with ``clearance_m``, uniform heading."""
+    FIXED = "fixed"
+    """Cycle through ``poses``."""
+
+
+class TargetMode(Enum):
+    RANDOM = "random"
+    """Uniform obstacle-free point, at least ``min_distance_m`` from the boat."""
+    SEQUENCE = "sequence"
+    """The hand-designed ``points``, in order (evaluation scenarios)."""
+
+
+@dataclass(frozen=True)
+class Arena:
+    north_min_m: float = -25.0
+    """Southern boundary."""
+    north_max_m: float = 25.0
+    """Northern boundary."""
+    east_min_m: float = -25.0
+    """Western boundary."""
+    east_max_m: float = 25.0
+    """Eastern boundary."""
+
+    @property
+    def diagonal_m(self) -> float:
+        return math.hypot(self.north_max_m - self.north_min_m, self.east_max_m - self.east_min_m)
+
+
+@dataclass(frozen=True)
+class Circle:
+    north_m: float
+    """Centre, North."""
+    east_m: float
+    """Centre, East."""
+    radius_m: float
+    """Radius."""
+
+
+@dataclass(frozen=True)
+class Box:
+    north_m: float
+    """Centre, North."""
+    east_m: float
+    """Centre, East."""
+    half_length_m: float
+    """Half extent along the box's axis."""
+    half_width_m: float
+    """Half extent across the box's axis."""
+    angle_deg: float = 0.0
+    """Direction of the box's axis, clockwise from North."""
+
+
+@dataclass(frozen=True)
+class Start:
+    mode: StartMode = StartMode.RANDOM
+    """How start poses are chosen."""
+    poses: tuple[tuple[float, float, float], ...] = ()
+    """(north_m, east_m, heading_deg) for ``mode = "fixed"``."""
+    clearance_m: float = 2.0
+    """Least distance from the boat's centre to any obstacle or wall (random mode)."""
+
+
+@dataclass(frozen=True)
+class Targets:
+    mode: TargetMode = TargetMode.RANDOM
+    """How targets are chosen."""
+    points: tuple[tuple[float, float], ...] = ()
+    """(north_m, east_m) for ``mode = "sequence"``."""
+    clearance_m: float = 1.5
+    """Least distance from a random target to any obstacle or wall."""
+    min_distance_m: float = 5.0
+    """Least distance from the boat to a new random target."""
+    max_distance_m: float = 40.0
+    """Largest distance from the boat to a new random target."""
+    radius_m: float = 1.0
+    """The target is reached when the boat's centre is this close."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    time_limit_s: float = 60.0
+    """Episodes are truncated after this much simulated time."""
+    keep_pose_after_success: bool = True
+    """After reaching a target the boat sails on to the next one (the paper's protocol)
+    instead of being reset; after a collision or a time-out it is always reset."""
+
+
+@dataclass(frozen=True)
+class Reward:
+    distance_scale_per_m: float = 0.1
+    """Dense reward per metre of progress, d(t-1) - d(t)."""
+    reach: float = 1.0
+    """Reward for reaching the target."""
+    collision: float = -1.0
+    """Reward for a collision."""
+
+
+@dataclass(frozen=True)
+class Sea:
+    hs_m: float = 0.3
+    """Initial significant wave height (0 = calm water)."""
+    tp_s: float = 2.5
+    """Peak period."""
+    gamma: float = 3.3
+    """JONSWAP peak enhancement."""
+    direction_deg: float = 0.0
+    """Mean direction the waves travel toward, clockwise from North."""
+    spread: float = 4.0
+    """Directional spreading exponent s of cos^(2s)."""
+    hs_min_m: float = 0.2
+    """Lower bound of the drifting significant height."""
+    hs_max_m: float = 0.45
+    """Upper bound of the drifting significant height."""
+    direction_drift_deg: float = 30.0
+    """Largest deviation of the mean direction from ``direction_deg``."""
+    drift_time_s: float = 60.0
+    """Correlation time of the drift; 0 keeps the sea stationary."""
+    components: int = 12
+    """Spectral components per boat."""
+
+
+@dataclass(frozen=True)
+class Current:
+    speed_mps: float = 0.0
+    """Uniform current speed."""
+    direction_deg: float = 0.0
+    """Direction the current flows toward, clockwise from North."""
+
+
+@dataclass(frozen=True)
+class Sensors:
+    lidar_range_m: float = 10.0
+    """Lidar maximum range; the observation divides by it."""
+    lidar_noise_m: float = 0.0
+    """Lidar range noise (standard deviation)."""
+    gps_noise_m: float = 0.5
+    """GPS horizontal error per axis (standard deviation)."""
+    gps_rate_hz: float = 5.0
+    """GPS fix rate."""
+    compass_noise_deg: float = 1.0
+    """Compass noise (standard deviation)."""
+    compass_bias_deg: float = 0.0
+    """Compass bias."""
+    origin_lat_deg: float = 45.4384
+    """Latitude of the arena's NED origin."""
+    origin_lon_deg: float = 10.6974
+    """Longitude of the arena's NED origin."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    """Short name."""
+    description: str = ""
+    """What the scenario is for."""
+    arena: Arena = field(default_factory=Arena)
+    circles: tuple[Circle, ...] = ()
+    """Circular obstacles."""
+    boxes: tuple[Box, ...] = ()
+    """Rotated-box obstacles."""
+    start: Start = field(default_factory=Start)
+    targets: Targets = field(default_factory=Targets)
+    episode: Episode = field(default_factory=Episode)
+    reward: Reward = field(default_factory=Reward)
+    sea: Sea = field(default_factory=Sea)
+    current: Current = field(default_factory=Current)
+    sensors: Sensors = field(default_factory=Sensors)
+    solver_step_s: float = 0.05
+    """Internal integration step of the FMU."""
+    distance_max_m: float | None = None
+    """Normaliser of the target distance in the observation; None = arena diagonal."""
+
+    @property
+    def distance_normaliser_m(self) -> float:
+        return self.distance_max_m if self.distance_max_m is not None else self.arena.diagonal_m
+
+    def fmu_parameters(self) -> dict[str, float | int]:
+        """The FMU parameter assignments that realise this scenario."""
+        a, s, c, n = self.arena, self.sea, self.current, self.sensors
+        p: dict[str, float | int] = {
+            "arena.northMin": a.north_min_m, "arena.northMax": a.north_max_m,
+            "arena.eastMin": a.east_min_m, "arena.eastMax": a.east_max_m,
+            "lidar.maxRange": n.lidar_range_m, "lidar.noiseStd": n.lidar_noise_m,
+            "gps.originLatitude": n.origin_lat_deg, "gps.originLongitude": n.origin_lon_deg,
+            "gps.noiseStd": n.gps_noise_m, "gps.rate": n.gps_rate_hz,
+            "compass.noiseStd": math.radians(n.compass_noise_deg),
+            "compass.bias": math.radians(n.compass_bias_deg),
+            "waves.Hs": s.hs_m, "waves.Tp": s.tp_s, "waves.gamma": s.gamma,
+            "waves.direction": math.radians(s.direction_deg), "waves.spread": s.spread,
+            "waves.HsMin": s.hs_min_m, "waves.HsMax": s.hs_max_m,
+            "waves.directionDrift": math.radians(s.direction_drift_deg),
+            "waves.driftTime": s.drift_time_s, "waves.components": s.components,
+            "current.speed": c.speed_mps, "current.direction": math.radians(c.direction_deg),
+            "solver.step": self.solver_step_s,
+            "nCircles": len(self.circles), "nBoxes": len(self.boxes),
+        }
+        for i, ob in enumerate(self.circles):
+            p |= {f"circle[{i}].north": ob.north_m, f"circle[{i}].east": ob.east_m,
+                  f"circle[{i}].radius": ob.radius_m}
+        for i, ob in enumerate(self.boxes):
+            p |= {f"box[{i}].north": ob.north_m, f"box[{i}].east": ob.east_m,
+                  f"box[{i}].halfLength": ob.half_length_m, f"box[{i}].halfWidth": ob.half_width_m,
+                  f"box[{i}].angle": math.radians(ob.angle_deg)}
+        return p
+
+    # -------------------------------------------------------------- geometry
+    def point_clearance(self, north_m: np.ndarray, east_m: np.ndarray) -> np.ndarray:
+        """Distance from points to the nearest obstacle or wall (0 inside), vectorised."""
+        n, e = np.asarray(north_m, float), np.asarray(east_m, float)
+        a = self.arena
+        d = np.minimum.reduce([n - a.north_min_m, a.north_max_m - n, e - a.east_min_m, a.east_max_m - e])
+        for c in self.circles:
+            d = np.minimum(d, np.hypot(n - c.north_m, e - c.east_m) - c.radius_m)
+        for b in self.boxes:
+            ca, sa = math.cos(math.radians(b.angle_deg)), math.sin(math.radians(b.angle_deg))
+            x = (n - b.north_m) * ca + (e - b.east_m) * sa
+            y = -(n - b.north_m) * sa + (e - b.east_m) * ca
+            dx, dy = np.abs(x) - b.half_length_m, np.abs(y) - b.half_width_m
+            d = np.minimum(d, np.hypot(np.maximum(dx, 0), np.maximum(dy, 0)) + np.minimum(np.maximum(dx, dy), 0))
+        return np.maximum(d, 0.0)
+
+    @cached_property
+    def _clearance_raster(self) -> list[list[float]]:
+        """Lower bounds of the point clearance on a ``_RASTER_M`` grid (row = North index).
+
+        Clearance is 1-Lipschitz, so its value at a cell centre minus half the cell
+        diagonal bounds it from below everywhere in the cell. Kept as nested lists:
+        the sampler reads single cells, which is faster on lists than on arrays.
+        """
+        a, res = self.arena, _RASTER_M
+        n = a.north_min_m + res * (np.arange(int(np.ceil((a.north_max_m - a.north_min_m) / res))) + 0.5)
+        e = a.east_min_m + res * (np.arange(int(np.ceil((a.east_max_m - a.east_min_m) / res))) + 0.5)
+        nn, ee = np.meshgrid(n, e, indexing="ij")
+        return (self.point_clearance(nn, ee) - res * math.sqrt(0.5)).tolist()
+
+    def sample_free_point(self, rng: np.random.Generator, clearance_m: float,
+                          near: tuple[float, float] | None = None, min_distance_m: float = 0.0,
+                          max_distance_m: float = math.inf) -> tuple[float, float]:
+        """A uniform point with at least ``clearance_m`` to every obstacle and wall (and
+        within the distance band from ``near``), by rejection against the clearance raster."""
+        a, lower, inv = self.arena, self._clearance_raster, 1.0 / _RASTER_M
+        span_n, span_e = a.north_max_m - a.north_min_m, a.east_max_m - a.east_min_m
+        lo2, hi2 = min_distance_m * min_distance_m, max_distance_m * max_distance_m
+        for _ in range(20_000):
+            dn, de = rng.random() * span_n, rng.random() * span_e
+            if lower[int(dn * inv)][int(de * inv)] < clearance_m:
+                continue
+            n, e = a.north_min_m + dn, a.east_min_m + de
+            if near is not None:
+                d2 = (n - near[0]) ** 2 + (e - near[1]) ** 2
+                if d2 < lo2 or d2 > hi2:
+                    continue
+            return n, e
+        raise ScenarioError(f"scenario {self.name!r}: no free point with clearance {clearance_m} m "
+                            f"(and distance {min_distance_m}..{max_distance_m} m from {near}) found; "
+                            "the arena is too crowded for the requested clearance")
+
+
+_RASTER_M = 0.25
+
+
+# ------------------------------------------------------------------- loading
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where}: expected a table, got {data!r}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+    kwargs = {}
+    for name, value in data.items():
+        ftype = known[name].type
+        kwargs[name] = _convert(ftype, value, f"{where}.{name}")
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+
+
+_NESTED = {"Arena": Arena, "Start": Start, "Targets": Targets, "Episode": Episode, "Reward": Reward,
+           "Sea": Sea, "Current": Current, "Sensors": Sensors}
+
+
+def _convert(ftype: str, value: Any, where: str) -> Any:
+    if ftype in _NESTED:
+        return _build(_NESTED[ftype], value, where)
+    if ftype in ("float", "float | None"):
+        if ftype == "float | None" and value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ScenarioError(f"{where} = {value!r} must be a finite number")
+        return float(value)
+    if ftype == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{where} = {value!r} must be an integer")
+        return value
+    if ftype == "bool":
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where} = {value!r} must be true or false")
+        return value
+    if ftype == "str":
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where} = {value!r} must be a string")
+        return value
+    if ftype in ("StartMode", "TargetMode"):
+        enum = StartMode if ftype == "StartMode" else TargetMode
+        try:
+            return enum(value)
+        except ValueError:
+            raise ScenarioError(f"{where} = {value!r}; use one of {[m.value for m in enum]}") from None
+    if ftype.startswith("tuple[tuple[float"):
+        width = ftype.count("float")
+        if not isinstance(value, list) or not all(isinstance(p, list) and len(p) == width for p in value):
+            raise ScenarioError(f"{where} must be a list of [{', '.join(['number'] * width)}] entries")
+        return tuple(tuple(_convert("float", x, where) for x in p) for p in value)
+    if ftype in ("tuple[Circle, ...]", "tuple[Box, ...]"):
+        cls = Circle if "Circle" in ftype else Box
+        if not isinstance(value, list):
+            raise ScenarioError(f"{where} must be an array of tables ([[{where.split('.')[-1]}]])")
+        return tuple(_build(cls, v, f"{where}[{i}]") for i, v in enumerate(value))
+    raise ScenarioError(f"{where}: unsupported field type {ftype}")  # pragma: no cover
+
+
+def _validate(s: Scenario, where: str) -> None:
+    a = s.arena
+    if not (a.north_max_m - a.north_min_m >= 5 and a.east_max_m - a.east_min_m >= 5):
+        raise ScenarioError(f"{where}: arena must be at least 5 m x 5 m; check its *_min_m < *_max_m")
+    for i, c in enumerate(s.circles):
+        if c.radius_m <= 0:
+            raise ScenarioError(f"{where}: circles[{i}].radius_m = {c.radius_m} must be positive")
+        if not (a.north_min_m <= c.north_m <= a.north_max_m and a.east_min_m <= c.east_m <= a.east_max_m):
+            raise ScenarioError(f"{where}: circles[{i}] centre ({c.north_m}, {c.east_m}) lies outside the arena")
+    for i, b in enumerate(s.boxes):
+        if b.half_length_m <= 0 or b.half_width_m <= 0:
+            raise ScenarioError(f"{where}: boxes[{i}] half extents must be positive")
+        if not (a.north_min_m <= b.north_m <= a.north_max_m and a.east_min_m <= b.east_m <= a.east_max_m):
+            raise ScenarioError(f"{where}: boxes[{i}] centre ({b.north_m}, {b.east_m}) lies outside the arena")
+    from sim_fmu.layout import MAX_BOXES, MAX_CIRCLES, MAX_WAVE_COMPONENTS
+
+    if len(s.circles) > MAX_CIRCLES or len(s.boxes) > MAX_BOXES:
+        raise ScenarioError(f"{where}: at most {MAX_CIRCLES} circles and {MAX_BOXES} boxes are supported")
+    if not 1 <= s.sea.components <= MAX_WAVE_COMPONENTS:
+        raise ScenarioError(f"{where}: sea.components = {s.sea.components} must be in [1, {MAX_WAVE_COMPONENTS}]")
+    if not s.sea.hs_min_m <= s.sea.hs_m <= s.sea.hs_max_m:
+        raise ScenarioError(f"{where}: sea.hs_m = {s.sea.hs_m} must lie in [sea.hs_min_m, sea.hs_max_m] = "
+                            f"[{s.sea.hs_min_m}, {s.sea.hs_max_m}]")
+    if s.sensors.lidar_range_m <= 0:
+        raise ScenarioError(f"{where}: sensors.lidar_range_m = {s.sensors.lidar_range_m} must be positive")
+    if s.start.mode is StartMode.FIXED and not s.start.poses:
+        raise ScenarioError(f'{where}: start.mode = "fixed" needs start.poses = [[north_m, east_m, heading_deg], ...]')
+    if s.targets.mode is TargetMode.SEQUENCE and not s.targets.points:
+        raise ScenarioError(f"{where}: targets.mode = \"sequence\" needs targets.points = [[north_m, east_m], ...]")
+    for i, (n, e) in enumerate(s.targets.points):
+        if s.point_clearance(np.array([n]), np.array([e]))[0] <= s.targets.radius_m:
+            raise ScenarioError(f"{where}: targets.points[{i}] = ({n}, {e}) is inside or touching an obstacle")
+    for i, (n, e, _) in enumerate(s.start.poses):
+        if s.point_clearance(np.array([n]), np.array([e]))[0] < 1.2:
+            raise ScenarioError(f"{where}: start.poses[{i}] = ({n}, {e}) leaves the hull touching an obstacle")
+    if s.episode.time_limit_s <= 0:
+        raise ScenarioError(f"{where}: episode.time_limit_s must be positive")
+
+
+def load_scenario(spec: str | Path | Scenario) -> Scenario:
+    """Loads a scenario by shipped name (``"training"``), by path, or passes one through."""
+    if isinstance(spec, Scenario):
+        return spec
+    path = Path(spec)
+    if isinstance(spec, str) and not path.suffix and "/" not in spec:
+        path = SCENARIO_DIR / f"{spec}.toml"
+        if not path.is_file():
+            shipped = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+            raise ScenarioError(f"no scenario named {spec!r}; shipped scenarios are {shipped}, or give a path")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML ({e})") from None
+    data.setdefault("name", path.stem)
+    # [[circle]] / [[box]] read better in TOML than the plural field names.
+    for singular, plural in (("circle", "circles"), ("box", "boxes")):
+        if singular in data:
+            data[plural] = data.pop(singular)
+    scenario = _build(Scenario, data, str(path))
+    _validate(scenario, str(path))
+    return scenario

@@ -1,0 +1,1 @@
+"""Training CLI and algorithms (built by issue 4; nothing here yet)."""
