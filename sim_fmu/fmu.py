@@ -73,6 +73,19 @@ class ResetRequest:
     seed: int
 
 
+@dataclass
+class FmuSnapshot:
+    """A saved simulation state: the FMU's own state plus the wrapper's step count.
+
+    ``data`` is the serialised state (bytes), valid for the same FMU build.
+    """
+
+    handle: object | None
+    steps: int
+    episode: np.ndarray
+    data: bytes
+
+
 class BatchFmu:
     """One instance of the AquaDrone FMU holding ``n_boats`` boats.
 
@@ -165,7 +178,8 @@ class BatchFmu:
                 ints.append((vrs[name], int(value)))
             else:
                 raise ValueError(f"unknown FMU parameter {name!r}; see `aquashield fmu info` for the list")
-        assert self._fmu is not None
+        if self._fmu is None:
+            raise RuntimeError("the FMU is not instantiated")
         if reals:
             self._call("fmi2SetReal", self._fmu.setReal, [v for v, _ in reals], [x for _, x in reals])
         if ints:
@@ -232,7 +246,7 @@ class BatchFmu:
     def step(self) -> None:
         """Sends ``inputs``, advances every boat by one communication step, fills ``outputs``."""
         if self._fmu is None:
-            raise RuntimeError("the FMU is closed; open a new BatchFmu")
+            self._require_open()
         self._check("fmi2SetReal", self._fn_set(self._comp, self._in_vr_p, self._n_in, self._in_p))
         self._t.value = self.steps * self.step_size_s
         self._check("fmi2DoStep", self._fn_step(self._comp, self._t, self._h, 1))
@@ -263,16 +277,52 @@ class BatchFmu:
         val_i_a = (ctypes.c_int32 * len(val_i))(*val_i)
         self._check("fmi2SetInteger", self._fn_set_int(self._comp, vr_i_a, ctypes.c_size_t(len(vr_i)), val_i_a))
 
+    # ---------------------------------------------------------------- FMU state
+    def save_state(self) -> FmuSnapshot:
+        """Captures the whole simulation (every boat, its sea and sensors) for :meth:`restore_state`."""
+        fmu = self._require_open()
+        try:
+            handle = fmu.getFMUstate()
+        except FMICallException as e:
+            self._check("fmi2GetFMUstate", e.status)
+            raise
+        return FmuSnapshot(handle, self.steps, self._episode.copy(), fmu.serializeFMUstate(handle))
+
+    def restore_state(self, snapshot: FmuSnapshot) -> None:
+        """Returns the simulation to a snapshot taken from this FMU (or a deserialised one)."""
+        fmu = self._require_open()
+        try:
+            handle = fmu.deSerializeFMUstate(snapshot.data)
+            fmu.setFMUstate(handle)
+            fmu.freeFMUstate(handle)
+        except FMICallException as e:
+            self._check("fmi2SetFMUstate", e.status)
+            raise
+        self.steps = snapshot.steps
+        self._episode[:] = snapshot.episode
+        self._refresh()
+
+    def free_state(self, snapshot: FmuSnapshot) -> None:
+        """Releases a snapshot's FMU-side memory; its serialised bytes stay usable."""
+        if snapshot.handle is not None and self._fmu is not None:
+            self._fmu.freeFMUstate(snapshot.handle)
+        snapshot.handle = None
+
+    def _require_open(self) -> FMU2Slave:
+        if self._fmu is None:
+            raise RuntimeError("the FMU is closed; open a new BatchFmu")
+        return self._fmu
+
     def get_real(self, names: Sequence[str]) -> np.ndarray:
         """Reads any Real variables by name (slow path, for inspection and tests)."""
-        assert self._fmu is not None
+        fmu = self._require_open()
         vrs = self.layout.vr_of()
         try:
             refs = [vrs[n] for n in names]
         except KeyError as e:
             raise ValueError(f"unknown variable {e.args[0]!r}") from None
         try:
-            return np.array(self._fmu.getReal(refs))
+            return np.array(fmu.getReal(refs))
         except FMICallException as e:
             self._check("fmi2GetReal", e.status)
             raise

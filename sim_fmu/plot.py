@@ -16,12 +16,13 @@ from sim_fmu.scenario import Scenario
 
 
 def _figure(size_in: float = 6.0):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
+    """A figure on its own Agg canvas (no pyplot, no global backend switch)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    return Figure(figsize=(size_in, size_in), dpi=100)
+    fig = Figure(figsize=(size_in, size_in), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _draw_arena(ax, scenario: Scenario) -> None:

@@ -1,0 +1,64 @@
+"""The aquashield command line, run as a real process."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from fmpy.validation import validate_fmu
+
+EXE = [sys.executable, "-m", "aquashield.cli"]
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([*EXE, *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_help_lists_the_subcommands():
+    out = run("--help")
+    assert out.returncode == 0
+    for cmd in ("fmu", "bench", "demo"):
+        assert cmd in out.stdout
+
+
+def test_fmu_build_writes_a_valid_fmu(tmp_path):
+    out = run("fmu", "build", "--out", str(tmp_path), "--boats", "2")
+    assert out.returncode == 0, out.stderr
+    fmu = tmp_path / "AquaDrone_2.fmu"
+    assert fmu.is_file() and validate_fmu(str(fmu)) == []
+
+
+def test_fmu_info_prints_parameters_and_boat_variables():
+    out = run("fmu", "info")
+    assert out.returncode == 0, out.stderr
+    assert "lidar.maxRange" in out.stdout and "clearance" in out.stdout and "1 boat(s)" in out.stdout
+
+
+def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
+    out = run("fmu", "build", "--boats", "0")
+    assert out.returncode == 2 and "must be at least 1" in out.stderr
+    out = run("demo", "--scenario", "nowhere", "--out", str(tmp_path))
+    assert out.returncode == 2 and "no scenario named 'nowhere'" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_bench_sim_prints_all_four_figures_and_the_ratio():
+    out = run("bench", "sim", "--boats", "8", "--seconds", "0.05")
+    assert out.returncode == 0, out.stderr
+    for label in ("(a) C harness", "(b) Python fast path, N=1", "(c) Python fast path, N=8", "(d) vector env",
+                  "ratio (d)/(a)"):
+        assert label in out.stdout
+
+
+@pytest.mark.slow
+def test_demo_writes_a_summary_and_a_trajectory_png(tmp_path):
+    out = run("demo", "--out", str(tmp_path), "--episodes", "3", "--quiet")
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["episodes"] == 3
+    assert summary["targets_reached"] + summary["collisions"] + summary["timeouts"] == 3
+    png = (tmp_path / "trajectory.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 10_000

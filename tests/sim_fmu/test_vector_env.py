@@ -1,0 +1,78 @@
+"""AquaticNavVectorEnv follows gymnasium.vector conventions, NEXT_STEP autoreset."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+from sim_fmu.contract import Action, ActionMode
+from sim_fmu.scenario import Circle, Start, StartMode, Targets, TargetMode, load_scenario
+from sim_fmu.vector_env import AquaticNavVectorEnv
+
+
+def test_spaces_and_shapes():
+    env = AquaticNavVectorEnv(6, "training", ActionMode.CONTINUOUS)
+    try:
+        assert env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+        assert env.observation_space.shape == (6, 17) and env.action_space.shape == (6, 2)
+        obs, info = env.reset(seed=3)
+        assert obs.shape == (6, 17) and obs.dtype == np.float32 and env.observation_space.contains(obs)
+        obs, rew, term, trunc, info = env.step(env.action_space.sample())
+        assert rew.shape == term.shape == trunc.shape == (6,)
+        assert set(info) >= {"is_success", "_is_success", "collision", "distance_m"}
+    finally:
+        env.close()
+
+
+def test_next_step_autoreset_after_a_collision():
+    sc = replace(load_scenario("training"), circles=(Circle(6.0, 0.0, 1.0),), boxes=(),
+                 start=Start(StartMode.FIXED, ((0.0, 0.0, 0.0),)),
+                 targets=Targets(TargetMode.SEQUENCE, ((-20.0, 20.0),)))
+    env = AquaticNavVectorEnv(2, sc, ActionMode.CONTINUOUS)
+    try:
+        env.reset(seed=0)
+        go_and_wait = np.array([[1.0, 1.0], [0.0, 0.0]], np.float32)  # boat 0 rams the buoy
+        for _ in range(60):
+            obs, rew, term, trunc, info = env.step(go_and_wait)
+            if term[0]:
+                break
+        assert term[0] and info["collision"][0] and rew[0] < -0.9
+        assert not term[1] and not trunc[1]
+        steps_1 = env.task.episode_steps[1]
+        obs, rew, term, trunc, info = env.step(go_and_wait)
+        # Sub-env 0 restarts at its start pose: reward 0, no flags, a fresh episode counter,
+        # and the boat did not move during the reset step.
+        assert rew[0] == 0.0 and not term[0] and not trunc[0] and not info["collision"][0]
+        assert env.task.episode_steps[0] == 0
+        assert (float(env.task._north[0]), float(env.task._east[0])) == (0.0, 0.0)
+        # Sub-env 1 stepped on as usual.
+        assert env.task.episode_steps[1] == steps_1 + 1
+        for _ in range(10):
+            env.step(go_and_wait)
+        assert env.task.episode_steps[0] == 10 and float(env.task._north[0]) > 0.5  # accelerating from rest
+    finally:
+        env.close()
+
+
+def test_reset_with_seed_list_and_wrong_length():
+    env = AquaticNavVectorEnv(3, "training")
+    try:
+        a, _ = env.reset(seed=[1, 2, 3])
+        b, _ = env.reset(seed=1)
+        assert a.tobytes() == b.tobytes()
+        with pytest.raises(ValueError, match="3 sub-environments"):
+            env.reset(seed=[1, 2])
+    finally:
+        env.close()
+
+
+def test_step_before_reset_is_refused():
+    env = AquaticNavVectorEnv(2, "training")
+    try:
+        with pytest.raises(RuntimeError, match="reset"):
+            env.step(np.zeros(2, np.int64))
+    finally:
+        env.close()
