@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 
@@ -11,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 
 from sim_fmu.contract import DISCRETE_MOTOR_TABLE, OBS_BEARING, OBS_DISTANCE, Action, ActionMode
 from sim_fmu.env import AquaticNavEnv
-from sim_fmu.scenario import Circle, Episode, Sea, Start, StartMode, Targets, TargetMode, load_scenario
+from sim_fmu.scenario import Circle, Episode, Sea, Start, StartMode, TargetMode, Targets, load_scenario
 
 
 def scenario_with(**kw):
@@ -94,7 +95,7 @@ def test_discrete_actions_map_through_the_motor_table():
         finally:
             env.close()
     headings = [rates[a] for a in Action]
-    assert all(a > b for a, b in zip(headings, headings[1:], strict=False))  # monotone right -> left
+    assert all(a > b for a, b in itertools.pairwise(headings))  # monotone right -> left
     assert headings[Action.STRAIGHT] == pytest.approx(0.0, abs=1e-9)
 
 
@@ -116,7 +117,7 @@ def test_reaching_the_target_pays_one_and_terminates():
         assert total == pytest.approx(1.0 + 0.1 * (8.0 - info["distance_m"]), abs=1e-6)
         # The next episode keeps the boat's pose (paper protocol) and aims at the next target.
         pos = env.unwrapped.position_m
-        obs, info = env.reset()
+        _obs, info = env.reset()
         assert env.unwrapped.position_m == pos
         assert info["distance_m"] == pytest.approx(math.hypot(8.0 - pos[0], 8.0 - pos[1]))
     finally:
@@ -131,7 +132,7 @@ def test_collision_costs_one_and_terminates():
     try:
         env.reset(seed=0)
         for _ in range(100):
-            obs, reward, terminated, truncated, info = env.step(int(Action.STRAIGHT))
+            _obs, reward, terminated, _truncated, info = env.step(int(Action.STRAIGHT))
             if terminated:
                 break
         assert terminated and info["collision"] and not info["is_success"]
@@ -159,7 +160,7 @@ def test_bad_actions_are_refused_with_the_value():
     env = AquaticNavEnv("training")
     try:
         env.reset(seed=0)
-        with pytest.raises(ValueError, match="out of range.*0..6"):
+        with pytest.raises(ValueError, match=r"out of range.*0\.\.6"):
             env.step(7)
         with pytest.raises(ValueError, match="out of range"):
             env.step(-1)

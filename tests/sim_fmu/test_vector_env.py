@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from sim_fmu.contract import Action, ActionMode
-from sim_fmu.scenario import Circle, Start, StartMode, Targets, TargetMode, load_scenario
+from sim_fmu.contract import ActionMode
+from sim_fmu.scenario import Circle, Start, StartMode, TargetMode, Targets, load_scenario
 from sim_fmu.vector_env import AquaticNavVectorEnv
 
 
@@ -42,7 +42,7 @@ def test_next_step_autoreset_after_a_collision():
         assert term[0] and info["collision"][0] and rew[0] < -0.9
         assert not term[1] and not trunc[1]
         steps_1 = env.task.episode_steps[1]
-        obs, rew, term, trunc, info = env.step(go_and_wait)
+        _obs, rew, term, trunc, info = env.step(go_and_wait)
         # Sub-env 0 restarts at its start pose: reward 0, no flags, a fresh episode counter,
         # and the boat did not move during the reset step.
         assert rew[0] == 0.0 and not term[0] and not trunc[0] and not info["collision"][0]
