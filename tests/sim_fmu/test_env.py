@@ -107,7 +107,7 @@ def test_reaching_the_target_pays_one_and_terminates():
         env.reset(seed=0)
         total, steps = 0.0, 0
         while True:
-            obs, reward, terminated, truncated, info = env.step(int(Action.STRAIGHT))
+            _, reward, terminated, truncated, info = env.step(int(Action.STRAIGHT))
             total += reward
             steps += 1
             if terminated or truncated:

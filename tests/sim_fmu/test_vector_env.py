@@ -36,7 +36,7 @@ def test_next_step_autoreset_after_a_collision():
         env.reset(seed=0)
         go_and_wait = np.array([[1.0, 1.0], [0.0, 0.0]], np.float32)  # boat 0 rams the buoy
         for _ in range(60):
-            obs, rew, term, trunc, info = env.step(go_and_wait)
+            _, rew, term, trunc, info = env.step(go_and_wait)
             if term[0]:
                 break
         assert term[0] and info["collision"][0] and rew[0] < -0.9
