@@ -50,7 +50,7 @@ def _cmd_fmu_info(args: argparse.Namespace) -> int:
 def _cmd_bench_sim(args: argparse.Namespace) -> int:
     from sim_fmu.bench import run_bench
 
-    result = run_bench(args.boats, args.seconds, args.scenario)
+    result = run_bench(args.boats, args.seconds, args.scenario, args.rounds)
     print(result.table())
     return 0
 
@@ -82,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     bsub = bench.add_subparsers(dest="bench_command", required=True)
     s = bsub.add_parser("sim", help="simulation throughput: C harness, Python fast path, vector env")
     s.add_argument("--boats", type=_positive_int, default=64, help="boats in the batched runs (default: 64)")
-    s.add_argument("--seconds", type=float, default=3.0, help="minimum duration of each measurement (default: 3)")
+    s.add_argument("--seconds", type=float, default=2.0, help="minimum duration of each measurement (default: 2)")
+    s.add_argument("--rounds", type=_positive_int, default=3, help="interleaved rounds, medians reported (default: 3)")
     s.add_argument("--scenario", default="training", help="scenario name or TOML path (default: training)")
     s.set_defaults(func=_cmd_bench_sim)
 

@@ -8,12 +8,14 @@ waves and lidar on, for:
   (c) the Python fast path with N boats in one FMU instance,
   (d) the vector environment with N boats, including observation, reward and autoreset,
 
-and the ratio (d)/(a). All four run in one process tree, one after the other, so the
-ratio compares figures taken on the same machine within seconds of each other.
+and the ratio (d)/(a). The four run in one process tree in interleaved rounds; the
+figures are medians over rounds and the ratio is the median of the per-round ratios, so
+that noise from other load on the machine hits all configurations alike.
 """
 
 from __future__ import annotations
 
+import statistics
 import subprocess
 import tempfile
 import time
@@ -31,15 +33,15 @@ from sim_fmu.scenario import Scenario, load_scenario
 
 @dataclass(frozen=True)
 class BenchResult:
+    """Medians over interleaved rounds; ``ratio`` is the median of the per-round ratios."""
+
     n_boats: int
+    rounds: int
     c_harness: float
     python_n1: float
     python_n: float
     vector_env: float
-
-    @property
-    def ratio(self) -> float:
-        return self.vector_env / self.c_harness
+    ratio: float
 
     def table(self) -> str:
         n = self.n_boats
@@ -49,7 +51,7 @@ class BenchResult:
             (f"(c) Python fast path, N={n}", self.python_n),
             (f"(d) vector env, N={n} (obs + reward)", self.vector_env),
         ]
-        lines = [f"{'configuration':<40}{'boat-steps/s':>14}"]
+        lines = [f"{'configuration':<40}{'boat-steps/s':>14}   (median of {self.rounds} interleaved rounds)"]
         lines += [f"{name:<40}{value:>14,.0f}" for name, value in rows]
         lines.append(f"{'ratio (d)/(a)':<40}{self.ratio:>14.2f}")
         return "\n".join(lines)
@@ -139,12 +141,17 @@ def vector_env(scenario: Scenario, n_boats: int, seconds: float) -> float:
         env.close()
 
 
-def run_bench(n_boats: int = 64, seconds: float = 3.0, scenario: str | Scenario = "training") -> BenchResult:
+def run_bench(n_boats: int = 64, seconds: float = 2.0, scenario: str | Scenario = "training",
+              rounds: int = 3) -> BenchResult:
+    """Runs (a)-(d) ``rounds`` times, interleaved, so that machine noise hits all of them alike."""
+    if rounds < 1:
+        raise ValueError(f"rounds={rounds} must be at least 1")
     sc = load_scenario(scenario)
-    return BenchResult(
-        n_boats=n_boats,
-        c_harness=c_harness(sc, n_boats, seconds),
-        python_n1=python_fast_path(sc, 1, seconds),
-        python_n=python_fast_path(sc, n_boats, seconds),
-        vector_env=vector_env(sc, n_boats, seconds),
-    )
+    a, b, c, d = [], [], [], []
+    for _ in range(rounds):
+        a.append(c_harness(sc, n_boats, seconds))
+        b.append(python_fast_path(sc, 1, seconds))
+        c.append(python_fast_path(sc, n_boats, seconds))
+        d.append(vector_env(sc, n_boats, seconds))
+    med = statistics.median
+    return BenchResult(n_boats, rounds, med(a), med(b), med(c), med(d), med(x / y for x, y in zip(d, a, strict=True)))

@@ -54,13 +54,13 @@ class Action(IntEnum):
 
 
 DISCRETE_MOTOR_TABLE = np.array([
-    [1.00, 0.00],  # Strong Right: port motor only
-    [1.00, 0.35],  # Right
-    [1.00, 0.70],  # Weak Right
-    [1.00, 1.00],  # Straight, full ahead (about 3 m/s)
-    [0.70, 1.00],  # Weak Left
-    [0.35, 1.00],  # Left
-    [0.00, 1.00],  # Strong Left: starboard motor only
+    [1.00, -0.60],  # Strong Right: inner (starboard) motor astern, a tight turn
+    [1.00, 0.25],   # Right
+    [1.00, 0.65],   # Weak Right
+    [1.00, 1.00],   # Straight, full ahead (about 3 m/s)
+    [0.65, 1.00],   # Weak Left
+    [0.25, 1.00],   # Left
+    [-0.60, 1.00],  # Strong Left: inner (port) motor astern
 ], np.float64)
 """(left, right) motor power of each discrete action; turning right means more port thrust."""
 

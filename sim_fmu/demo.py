@@ -1,4 +1,4 @@
-"""The SITL-free simulation demo: one tour of a scenario driven by the reactive controller.
+"""The SITL-free simulation demo: one tour of a scenario driven by the baseline planner.
 
 Writes ``trajectory.png`` and ``summary.json`` into the output folder and returns the
 summary. It stands in for ``aquashield demo`` until the SITL and runtime issues land.
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from sim_fmu.baseline import reactive_action
+from sim_fmu.baseline import DwaController
 from sim_fmu.contract import ActionMode
 from sim_fmu.env import AquaticNavEnv
 from sim_fmu.plot import plot_trajectories
@@ -52,6 +52,7 @@ def run_demo(out_dir: str | Path = "demo_output", scenario: str = "evaluation", 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     env = AquaticNavEnv(sc, ActionMode.DISCRETE)
+    controller = DwaController(sc.sensors.lidar_range_m, sc.distance_normaliser_m)
     trajectories, targets, outcomes, times = [], [], [], []
     t0 = time.perf_counter()
     steps = 0
@@ -61,7 +62,7 @@ def run_demo(out_dir: str | Path = "demo_output", scenario: str = "evaluation", 
             path = [env.position_m]
             targets.append(env.target_m)
             while True:
-                obs, _, terminated, truncated, info = env.step(reactive_action(obs))
+                obs, _, terminated, truncated, info = env.step(controller(obs))
                 steps += 1
                 path.append(env.position_m)
                 if terminated or truncated:
@@ -76,7 +77,7 @@ def run_demo(out_dir: str | Path = "demo_output", scenario: str = "evaluation", 
         env.close()
     wall = time.perf_counter() - t0
     png = plot_trajectories(out / "trajectory.png", sc, trajectories, targets, outcomes,
-                            f"AquaDrone, scenario '{sc.name}', reactive controller (seed {seed})")
+                            f"scenario {sc.name!r}, dynamic-window baseline, seed {seed}")
     summary = DemoSummary(
         scenario=sc.name, episodes=episodes, targets_reached=outcomes.count("success"),
         collisions=outcomes.count("collision"), timeouts=outcomes.count("timeout"),

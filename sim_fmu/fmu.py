@@ -82,7 +82,7 @@ class FmuSnapshot:
 
     handle: object | None
     steps: int
-    episode: np.ndarray
+    episode: list[int]
     data: bytes
 
 
@@ -196,7 +196,9 @@ class BatchFmu:
         self._out_vr = np.array([[lay.boat_real_vr(k, f) for f in fields] for k in range(n)], np.uint32)
         self.inputs = np.zeros((n, len(INPUT_FIELDS)), np.float64)
         self.outputs = np.zeros((n, len(fields)), np.float64)
-        self._episode = np.zeros(n, np.int32)
+        self._episode = [0] * n
+        self._reset_vr = [[lay.boat_real_vr(k, f) for f in RESET_REAL_FIELDS] for k in range(n)]
+        self._reset_int_vr = [[lay.boat_int_vr(k, f) for f in ("episode", "resetSeed")] for k in range(n)]
         dll = self._fmu.dll
         self._fn_set, self._fn_get, self._fn_step = dll["fmi2SetReal"], dll["fmi2GetReal"], dll["fmi2DoStep"]
         self._fn_set_int = dll["fmi2SetInteger"]
@@ -260,22 +262,23 @@ class BatchFmu:
         """
         if not requests:
             return
-        lay = self.layout
-        vr_r, val_r, vr_i, val_i = [], [], [], []
+        vr_r: list[int] = []
+        val_r: list[float] = []
+        vr_i: list[int] = []
+        val_i: list[int] = []
         for r in requests:
             if not 0 <= r.boat < self.n_boats:
                 raise ValueError(f"boat index {r.boat} outside 0..{self.n_boats - 1}")
-            vr_r += [lay.boat_real_vr(r.boat, f) for f in RESET_REAL_FIELDS]
-            val_r += [r.north_m, r.east_m, r.heading_rad]
+            vr_r += self._reset_vr[r.boat]
+            val_r += (r.north_m, r.east_m, r.heading_rad)
             self._episode[r.boat] += 1
-            vr_i += [lay.boat_int_vr(r.boat, "episode"), lay.boat_int_vr(r.boat, "resetSeed")]
-            val_i += [int(self._episode[r.boat]), int(r.seed)]
-        vr_r_a = (ctypes.c_uint32 * len(vr_r))(*vr_r)
-        val_r_a = (ctypes.c_double * len(val_r))(*val_r)
-        self._check("fmi2SetReal", self._fn_set(self._comp, vr_r_a, ctypes.c_size_t(len(vr_r)), val_r_a))
-        vr_i_a = (ctypes.c_uint32 * len(vr_i))(*vr_i)
-        val_i_a = (ctypes.c_int32 * len(val_i))(*val_i)
-        self._check("fmi2SetInteger", self._fn_set_int(self._comp, vr_i_a, ctypes.c_size_t(len(vr_i)), val_i_a))
+            vr_i += self._reset_int_vr[r.boat]
+            val_i += (self._episode[r.boat], r.seed)
+        n_r, n_i = len(vr_r), len(vr_i)
+        self._check("fmi2SetReal", self._fn_set(self._comp, (ctypes.c_uint32 * n_r)(*vr_r), ctypes.c_size_t(n_r),
+                                                (ctypes.c_double * n_r)(*val_r)))
+        self._check("fmi2SetInteger", self._fn_set_int(self._comp, (ctypes.c_uint32 * n_i)(*vr_i),
+                                                       ctypes.c_size_t(n_i), (ctypes.c_int32 * n_i)(*val_i)))
 
     # ---------------------------------------------------------------- FMU state
     def save_state(self) -> FmuSnapshot:
@@ -286,7 +289,7 @@ class BatchFmu:
         except FMICallException as e:
             self._check("fmi2GetFMUstate", e.status)
             raise
-        return FmuSnapshot(handle, self.steps, self._episode.copy(), fmu.serializeFMUstate(handle))
+        return FmuSnapshot(handle, self.steps, list(self._episode), fmu.serializeFMUstate(handle))
 
     def restore_state(self, snapshot: FmuSnapshot) -> None:
         """Returns the simulation to a snapshot taken from this FMU (or a deserialised one)."""
@@ -299,7 +302,7 @@ class BatchFmu:
             self._check("fmi2SetFMUstate", e.status)
             raise
         self.steps = snapshot.steps
-        self._episode[:] = snapshot.episode
+        self._episode = list(snapshot.episode)
         self._refresh()
 
     def free_state(self, snapshot: FmuSnapshot) -> None:

@@ -57,10 +57,10 @@ class NavTask:
         self.targets = np.zeros((n_boats, 2))
         self._target_n, self._target_e = self.targets[:, 0], self.targets[:, 1]
         self._dist, self._bear = np.zeros(n_boats), np.zeros(n_boats)
-        self._reward, self._scratch_f = np.zeros(n_boats), np.zeros(n_boats)
+        self._reward = np.zeros(n_boats)
         self._collided, self._reached = np.zeros(n_boats, bool), np.zeros(n_boats, bool)
         self._terminated, self._truncated = np.zeros(n_boats, bool), np.zeros(n_boats, bool)
-        self._scratch_b = np.zeros(n_boats, bool)
+        self._outcome = np.zeros(n_boats, np.intp)
         self.obs = np.zeros((n_boats, N_OBS), np.float32)
         self.prev_distance = np.zeros(n_boats)
         self.episode_steps = np.zeros(n_boats, np.int64)
@@ -69,7 +69,8 @@ class NavTask:
         self._target_index = np.zeros(n_boats, np.int64)
         self.last_success = np.zeros(n_boats, bool)
         r = scenario.reward
-        self._scale, self._reach, self._crash = r.distance_scale_per_m, r.reach, r.collision
+        self._scale = r.distance_scale_per_m
+        self._terminal_reward = np.array([0.0, r.reach, r.collision])
         self._radius = scenario.targets.radius_m
         self._range, self._dmax = scenario.sensors.lidar_range_m, scenario.distance_normaliser_m
 
@@ -118,7 +119,6 @@ class NavTask:
             self.episode_steps[k] = 0
             self.last_success[k] = False
         self.fmu.request_resets(requests)
-        self._pending = [r.boat for r in requests]
         return bool(requests)
 
     def settle(self) -> None:
@@ -157,16 +157,18 @@ class NavTask:
         obs = build_observation(self._lidar, self._range, d, b, self._dmax, out=self.obs)
         collided = np.less_equal(self._clearance, 0.0, out=self._collided)
         reached = np.less_equal(d, self._radius, out=self._reached)
-        reached &= np.greater(self._clearance, 0.0, out=self._scratch_b)
+        reached &= ~collided
+        # outcome 0 = sailing on, 1 = reached, 2 = collided (a collision wins over reaching)
+        outcome = np.add(reached, collided, out=self._outcome, dtype=np.intp)
+        outcome += collided
         reward = np.subtract(self.prev_distance, d, out=self._reward)
         reward *= self._scale
-        reward += np.multiply(reached, self._reach, out=self._scratch_f)
-        reward += np.multiply(collided, self._crash, out=self._scratch_f)
+        reward += self._terminal_reward.take(outcome)
         self.prev_distance[:] = d
         self.episode_steps += 1
-        terminated = np.logical_or(reached, collided, out=self._terminated)
+        terminated = np.not_equal(outcome, 0, out=self._terminated)
         truncated = np.greater_equal(self.episode_steps, self.limit_steps, out=self._truncated)
-        truncated &= np.logical_not(terminated, out=self._scratch_b)
+        truncated &= ~terminated
         if resetting is not None:
             reward[resetting] = 0.0
             terminated[resetting] = truncated[resetting] = reached[resetting] = collided[resetting] = False

@@ -42,11 +42,14 @@ def _draw_arena(ax, scenario: Scenario) -> None:
             e = b.east_m + sx * b.half_length_m * ax_e + sy * b.half_width_m * ax_n
             corners.append((e, n))
         ax.add_patch(Polygon(corners, closed=True, fc="#3a6ea5", ec="#1f3b57"))
+    # Wave direction: an arrow (pointing where the waves travel) above the arena's top-right corner.
     d = math.radians(scenario.sea.direction_deg)
-    cx, cy = a.east_min_m + 3.0, a.north_max_m - 3.0
-    ax.annotate("", xy=(cx + 2.5 * math.sin(d), cy + 2.5 * math.cos(d)), xytext=(cx, cy),
-                arrowprops={"arrowstyle": "->", "color": "#2a7f62", "lw": 2})
-    ax.text(cx, cy - 1.6, f"waves Hs {scenario.sea.hs_m:.2f} m", fontsize=7, color="#2a7f62", ha="left")
+    x0, y0, arm = 0.93, 1.045, 0.03
+    ax.annotate("", xy=(x0 + arm * math.sin(d), y0 + arm * math.cos(d)),
+                xytext=(x0 - arm * math.sin(d), y0 - arm * math.cos(d)), xycoords="axes fraction",
+                annotation_clip=False, arrowprops={"arrowstyle": "->", "color": "#2a7f62", "lw": 2})
+    ax.text(x0 - 0.05, y0, f"waves Hs {scenario.sea.hs_m:.2f} m", transform=ax.transAxes, fontsize=8,
+            color="#2a7f62", ha="right", va="center")
     ax.set_xlim(a.east_min_m - 1, a.east_max_m + 1)
     ax.set_ylim(a.north_min_m - 1, a.north_max_m + 1)
     ax.set_aspect("equal")
@@ -76,7 +79,7 @@ def plot_trajectories(path: str | Path, scenario: Scenario, trajectories: Sequen
                       targets: Sequence[tuple[float, float]], outcomes: Sequence[str], title: str) -> Path:
     """Writes a PNG of trajectories ``(T, 2)`` (north, east), each ending in an outcome."""
     fig = _figure(7.0)
-    ax = fig.add_subplot()
+    ax = fig.add_axes((0.1, 0.18, 0.85, 0.75))
     _draw_arena(ax, scenario)
     colours = {"success": "#2a9d8f", "collision": "#d62828", "timeout": "#e9c46a"}
     for tr, tg, out in zip(trajectories, targets, outcomes, strict=True):
@@ -85,8 +88,8 @@ def plot_trajectories(path: str | Path, scenario: Scenario, trajectories: Sequen
         ax.plot([tr[0, 1]], [tr[0, 0]], ".", color="k", ms=5)
     for out, col in colours.items():
         ax.plot([], [], color=col, label=out)
-    ax.legend(loc="lower right", fontsize=8)
-    ax.set_title(title, fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8, frameon=False)
+    ax.set_title(title, fontsize=10, pad=22, loc="left")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

@@ -463,9 +463,12 @@ static void derivative(const AqHull *h, const double *x, const double *nc, const
     const double TL = thrust(h, x[X_NL]), TR = thrust(h, x[X_NR]);
     /* Differential-thrust allocation: port prop at y = -y_prop, starboard at +y_prop. */
     const double tau[3] = {TL + TR, 0.0, h->y_prop * (TL - TR)};
-    /* C_RB(nu) nu and C_A(nu_r) nu_r ([F21] eqs. 6.51, 6.46 in 3 DOF, Y_rdot = 0). */
+    /* C_RB(nu) nu and C_A(nu_r) nu_r ([F21] eqs. 6.51, 6.46 in 3 DOF, Y_rdot = 0).  The Munk
+     * moment (X_udot - Y_vdot) u v of C_A is neglected, as in [OTR]: on this twin hull it would
+     * need nonlinear damping terms that the data do not give, and it makes the boat
+     * directionally unstable (every turn command saturates at the same yaw rate). */
     const double crb[3] = {-h->m * r * v - h->m * h->xg * r * r, h->m * r * u, h->m * h->xg * r * u};
-    const double ca[3] = {h->Yvdot * v * r, -h->Xudot * u * r, (h->Xudot - h->Yvdot) * u * v};
+    const double ca[3] = {h->Yvdot * v * r, -h->Xudot * u * r, 0.0};
     /* D(nu_r) nu_r, linear plus quadratic. */
     const double d[3] = {-(h->Xu + h->Xuu * fabs(u)) * u, -(h->Yv + h->Yvv * fabs(v)) * v,
                          -(h->Nr + h->Nrr * fabs(r)) * r};

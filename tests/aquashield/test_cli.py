@@ -46,7 +46,7 @@ def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
 
 
 def test_bench_sim_prints_all_four_figures_and_the_ratio():
-    out = run("bench", "sim", "--boats", "8", "--seconds", "0.05")
+    out = run("bench", "sim", "--boats", "8", "--seconds", "0.05", "--rounds", "1")
     assert out.returncode == 0, out.stderr
     for label in ("(a) C harness", "(b) Python fast path, N=1", "(c) Python fast path, N=8", "(d) vector env",
                   "ratio (d)/(a)"):
