@@ -190,7 +190,7 @@ def layout_header(lay: L.Layout, guid: str, state_magic: str) -> str:
     out.append(arr("double", "aq_boat_real_start",
                    [_c_double(f.start or 0.0) for f in L.BOAT_REAL_FIELDS] + ["0.0"] * pad))
     out.append(arr("char *const", "aq_boat_real_names",
-                   [_c_str(f.field) for f in L.BOAT_REAL_FIELDS] + ['""'] * pad))
+                   [_c_str(f.name) for f in L.BOAT_REAL_FIELDS] + ['""'] * pad))
     out.append(arr("int32_t", "aq_boat_int_start", [str(int(f.start or 0)) for f in L.BOAT_INT_FIELDS]))
     out += ["#endif", ""]
     return "\n".join(out)

@@ -20,7 +20,7 @@ FMU (display unit degrees), all lengths metres.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
 MAX_CIRCLES = 24
@@ -149,85 +149,79 @@ GLOBAL_INTS: list[Variable] = [
 
 
 # ------------------------------------------------------------------- per-boat block
-@dataclass(frozen=True)
-class BoatField:
-    field: str
-    macro: str
-    type: VarType
-    causality: Causality
-    description: str
-    start: float | None = None
-    unit: str | None = None
-    minimum: float | None = None
-    maximum: float | None = None
-    discrete: bool = False
+def boat_field(field: str, macro: str, vtype: VarType, causality: Causality, description: str,
+              start: float | None = None, unit: str | None = None, minimum: float | None = None,
+              maximum: float | None = None, discrete: bool = False) -> Variable:
+    """A per-boat field: a :class:`Variable` named by its field; :meth:`Layout.variables`
+    prefixes ``boat[k].`` for each boat."""
+    return Variable(field, macro, vtype, causality, description, start, unit, minimum, maximum, discrete)
 
 
-def _lidar_fields() -> list[BoatField]:
+def _lidar_fields() -> list[Variable]:
     out = []
     for i in range(N_RAYS):
         angle = 90.0 - i * 180.0 / (N_RAYS - 1)
-        out.append(BoatField(
+        out.append(boat_field(
             f"lidar[{i}]", f"BOAT_LIDAR{i}", VarType.REAL, Causality.OUTPUT,
             f"Lidar range of ray {i} at {angle:+.2f} deg from the bow (positive to port)", unit="m"))
     return out
 
 
-BOAT_REAL_FIELDS: list[BoatField] = [
-    BoatField("leftPower", "BOAT_LEFT_POWER", VarType.REAL, Causality.INPUT,
+BOAT_REAL_FIELDS: list[Variable] = [
+    boat_field("leftPower", "BOAT_LEFT_POWER", VarType.REAL, Causality.INPUT,
               "Port motor command, -1 full reverse .. 1 full forward", 0.0, None, -1.0, 1.0),
-    BoatField("rightPower", "BOAT_RIGHT_POWER", VarType.REAL, Causality.INPUT,
+    boat_field("rightPower", "BOAT_RIGHT_POWER", VarType.REAL, Causality.INPUT,
               "Starboard motor command, -1 full reverse .. 1 full forward", 0.0, None, -1.0, 1.0),
-    BoatField("resetNorth", "BOAT_RESET_N", VarType.REAL, Causality.INPUT,
+    boat_field("resetNorth", "BOAT_RESET_N", VarType.REAL, Causality.INPUT,
               "North position the boat takes when its episode counter changes", 0.0, "m",
               discrete=True),
-    BoatField("resetEast", "BOAT_RESET_E", VarType.REAL, Causality.INPUT,
+    boat_field("resetEast", "BOAT_RESET_E", VarType.REAL, Causality.INPUT,
               "East position the boat takes when its episode counter changes", 0.0, "m",
               discrete=True),
-    BoatField("resetHeading", "BOAT_RESET_PSI", VarType.REAL, Causality.INPUT,
+    boat_field("resetHeading", "BOAT_RESET_PSI", VarType.REAL, Causality.INPUT,
               "Heading the boat takes when its episode counter changes", 0.0, "rad",
               discrete=True),
-    BoatField("north", "BOAT_NORTH", VarType.REAL, Causality.OUTPUT, "True North position", unit="m"),
-    BoatField("east", "BOAT_EAST", VarType.REAL, Causality.OUTPUT, "True East position", unit="m"),
-    BoatField("heading", "BOAT_HEADING", VarType.REAL, Causality.OUTPUT,
+    boat_field("north", "BOAT_NORTH", VarType.REAL, Causality.OUTPUT, "True North position", unit="m"),
+    boat_field("east", "BOAT_EAST", VarType.REAL, Causality.OUTPUT, "True East position", unit="m"),
+    boat_field("heading", "BOAT_HEADING", VarType.REAL, Causality.OUTPUT,
               "True heading, clockwise from North, in (-pi, pi]", unit="rad"),
-    BoatField("surgeSpeed", "BOAT_U", VarType.REAL, Causality.OUTPUT,
+    boat_field("surgeSpeed", "BOAT_U", VarType.REAL, Causality.OUTPUT,
               "Forward speed over ground (body x)", unit="m/s"),
-    BoatField("swaySpeed", "BOAT_V", VarType.REAL, Causality.OUTPUT,
+    boat_field("swaySpeed", "BOAT_V", VarType.REAL, Causality.OUTPUT,
               "Starboard speed over ground (body y)", unit="m/s"),
-    BoatField("yawRate", "BOAT_R", VarType.REAL, Causality.OUTPUT,
+    boat_field("yawRate", "BOAT_R", VarType.REAL, Causality.OUTPUT,
               "Yaw rate, positive turning to starboard", unit="rad/s"),
-    BoatField("leftPropSpeed", "BOAT_NL", VarType.REAL, Causality.OUTPUT,
+    boat_field("leftPropSpeed", "BOAT_NL", VarType.REAL, Causality.OUTPUT,
               "Port propeller speed", unit="rad/s"),
-    BoatField("rightPropSpeed", "BOAT_NR", VarType.REAL, Causality.OUTPUT,
+    boat_field("rightPropSpeed", "BOAT_NR", VarType.REAL, Causality.OUTPUT,
               "Starboard propeller speed", unit="rad/s"),
     *_lidar_fields(),
-    BoatField("gpsLatitude", "BOAT_GPS_LAT", VarType.REAL, Causality.OUTPUT,
+    boat_field("gpsLatitude", "BOAT_GPS_LAT", VarType.REAL, Causality.OUTPUT,
               "Latitude of the latest GPS fix (with noise)", unit="deg"),
-    BoatField("gpsLongitude", "BOAT_GPS_LON", VarType.REAL, Causality.OUTPUT,
+    boat_field("gpsLongitude", "BOAT_GPS_LON", VarType.REAL, Causality.OUTPUT,
               "Longitude of the latest GPS fix (with noise)", unit="deg"),
-    BoatField("gpsFixTime", "BOAT_GPS_TIME", VarType.REAL, Causality.OUTPUT,
+    boat_field("gpsFixTime", "BOAT_GPS_TIME", VarType.REAL, Causality.OUTPUT,
               "Boat time of the latest GPS fix; a new value means a new fix", unit="s"),
-    BoatField("compassHeading", "BOAT_COMPASS", VarType.REAL, Causality.OUTPUT,
+    boat_field("compassHeading", "BOAT_COMPASS", VarType.REAL, Causality.OUTPUT,
               "Compass heading with bias and noise, in [0, 2 pi)", unit="rad"),
-    BoatField("clearance", "BOAT_CLEARANCE", VarType.REAL, Causality.OUTPUT,
+    boat_field("clearance", "BOAT_CLEARANCE", VarType.REAL, Causality.OUTPUT,
               "Distance from the hull to the nearest obstacle or boundary; 0 = collided "
               "(the boat is then held until its next reset)", unit="m"),
-    BoatField("waveElevation", "BOAT_ETA_WAVE", VarType.REAL, Causality.OUTPUT,
+    boat_field("waveElevation", "BOAT_ETA_WAVE", VarType.REAL, Causality.OUTPUT,
               "Sea-surface elevation at the boat", unit="m"),
-    BoatField("seaStateHs", "BOAT_HS", VarType.REAL, Causality.OUTPUT,
+    boat_field("seaStateHs", "BOAT_HS", VarType.REAL, Causality.OUTPUT,
               "Current significant wave height of the boat's drifting sea", unit="m"),
-    BoatField("seaStateDirection", "BOAT_WAVE_DIR", VarType.REAL, Causality.OUTPUT,
+    boat_field("seaStateDirection", "BOAT_WAVE_DIR", VarType.REAL, Causality.OUTPUT,
               "Current mean wave direction (toward), clockwise from North", unit="rad"),
-    BoatField("elapsed", "BOAT_ELAPSED", VarType.REAL, Causality.OUTPUT,
+    boat_field("elapsed", "BOAT_ELAPSED", VarType.REAL, Causality.OUTPUT,
               "Boat time since its last reset", unit="s"),
 ]
 
-BOAT_INT_FIELDS: list[BoatField] = [
-    BoatField("episode", "BOAT_EPISODE", VarType.INTEGER, Causality.INPUT,
+BOAT_INT_FIELDS: list[Variable] = [
+    boat_field("episode", "BOAT_EPISODE", VarType.INTEGER, Causality.INPUT,
               "Episode counter: a change of value resets the boat at the next step "
               "(that step does not integrate the boat)", 0, discrete=True),
-    BoatField("resetSeed", "BOAT_RESET_SEED", VarType.INTEGER, Causality.INPUT,
+    boat_field("resetSeed", "BOAT_RESET_SEED", VarType.INTEGER, Causality.INPUT,
               "Seed of the boat's sea and sensor noise, read at each reset", 0, None, 0,
               2**31 - 1, discrete=True),
 ]
@@ -235,8 +229,8 @@ BOAT_INT_FIELDS: list[BoatField] = [
 if len(BOAT_REAL_FIELDS) > BOAT_REAL_STRIDE or len(BOAT_INT_FIELDS) > BOAT_INT_STRIDE:
     raise RuntimeError("per-boat fields exceed their stride; raise BOAT_*_STRIDE")
 
-BOAT_REAL_OFFSET = {f.field: i for i, f in enumerate(BOAT_REAL_FIELDS)}
-BOAT_INT_OFFSET = {f.field: i for i, f in enumerate(BOAT_INT_FIELDS)}
+BOAT_REAL_OFFSET = {f.name: i for i, f in enumerate(BOAT_REAL_FIELDS)}
+BOAT_INT_OFFSET = {f.name: i for i, f in enumerate(BOAT_INT_FIELDS)}
 
 
 @dataclass(frozen=True)
@@ -284,16 +278,11 @@ class Layout:
             out.append((self.int_base + i, v))
         for k in range(self.n_boats):
             for f in BOAT_REAL_FIELDS:
-                out.append((self.boat_real_vr(k, f.field), _boat_var(k, f)))
+                out.append((self.boat_real_vr(k, f.name), replace(f, name=f"boat[{k}].{f.name}")))
             for f in BOAT_INT_FIELDS:
-                out.append((self.boat_int_vr(k, f.field), _boat_var(k, f)))
+                out.append((self.boat_int_vr(k, f.name), replace(f, name=f"boat[{k}].{f.name}")))
         return out
 
     def vr_of(self) -> dict[str, int]:
         """Map from variable name to value reference."""
         return {v.name: vr for vr, v in self.variables()}
-
-
-def _boat_var(k: int, f: BoatField) -> Variable:
-    return Variable(f"boat[{k}].{f.field}", f.macro, f.type, f.causality, f.description,
-                    f.start, f.unit, f.minimum, f.maximum, f.discrete)
