@@ -16,14 +16,15 @@
  *
  * Equations of motion, 3 DOF (surge, sway, yaw) in the body frame, written in
  * the velocity relative to an irrotational constant current nu_r = nu - nu_c
- * ([F21] eq. 10.xx, Property 10.1):
+ * ([F21], the environmental-loads chapter: models with ocean currents, where the
+ * irrotational-current property lets the whole equation be written in nu_r):
  *
  *     M nu_r' + C(nu_r) nu_r + D(nu_r) nu_r = tau_thrust + tau_waves
- *     eta' = R(psi) nu_r + v_c                                 ([F21] eq. 2.x)
+ *     eta' = R(psi) nu_r + v_c                         ([F21] ch. 2, 3-DOF kinematics)
  *
- * with M = M_RB + M_A ([F21] eqs. 6.7, 6.42), C = C_RB + C_A using the
- * linear-velocity-independent parametrisation of C_RB ([F21] eq. 6.51 in
- * 3 DOF) and C_A from [F21] eq. 6.46, and D(nu) = linear + quadratic damping
+ * with M = M_RB + M_A, C = C_RB + C_A using the linear-velocity-independent
+ * parametrisation of C_RB and the added-mass Coriolis matrix C_A (the 3-DOF
+ * maneuvering model of [F21] ch. 6; m2c() in [OTR]), and D(nu) = linear + quadratic damping
  * ([F21] sec. 6.4).  Propellers: T = k n|n|, asymmetric forward/reverse
  * coefficients, first-order speed lag n' = (n_c - n)/T_n [OTR].
  */
@@ -41,7 +42,7 @@
 
 /* --------------------------------------------------------------- small helpers */
 
-/* ssa: smallest signed angle, maps an angle to (-pi, pi] ([F21] sec. 2.x). */
+/* ssa: smallest signed angle, maps an angle to (-pi, pi] (as gnc.ssa in [OTR]'s library). */
 static double ssa(double a) {
     a = fmod(a + AQ_PI, 2.0 * AQ_PI);
     if (a <= 0.0) a += 2.0 * AQ_PI;
@@ -336,7 +337,7 @@ static double barrier_reflection(double kd) {
     return AQ_PI * i1 / sqrt(AQ_PI * AQ_PI * i1 * i1 + k1 * k1);
 }
 
-/* JONSWAP spectral density S(omega) in m^2 s for unit Hs ([DNV] eq. 3.5.5.1, Goda's A_gamma). */
+/* JONSWAP spectral density S(omega) in m^2 s for unit Hs ([DNV] sec. 3.5, with Goda's normalising factor 1 - 0.287 ln gamma). */
 static double jonswap(double w, double wp, double gamma) {
     const double sigma = w <= wp ? 0.07 : 0.09;
     const double r = exp(-(w - wp) * (w - wp) / (2.0 * sigma * sigma * wp * wp));
@@ -363,11 +364,11 @@ static void sea_init(const AqModel *m, AqBoat *b) {
         s->eps[i] = 2.0 * AQ_PI * rng_uniform(r);
         const double x = 0.5 * s->k[i] * h->L;
         s->att[i] = sin(x) / x;
-        /* Mean drift 1/2 rho g R^2 a^2 per metre of hull facing the waves ([FAL] eq. 5.x),
+        /* Mean drift 1/2 rho g R^2 a^2 per metre of hull facing the waves ([FAL] ch. 5),
          * R from Ursell's barrier of the hull's draft [URS]. */
         const double refl = barrier_reflection(s->k[i] * h->draft);
         s->drift[i] = 0.5 * AQ_RHO * AQ_G * refl * refl;
-        /* Direction from D(theta) ~ cos^(2s)(theta/2) by rejection ([DNV] eq. 3.5.8.x). */
+        /* Direction from D(theta) ~ cos^(2s)(theta/2) by rejection ([DNV] sec. 3.5, directional spreading). */
         double th;
         for (;;) {
             th = AQ_PI * (2.0 * rng_uniform(r) - 1.0);
@@ -416,7 +417,8 @@ static void sea_drift(const AqModel *m, AqBoat *b, double dt) {
  * Wave load on the hull at boat time t and pose (n, e, psi).
  *  First order: long-wave (Froude-Krylov + added-mass) inertia force of the
  *  orbital acceleration, (m + A) a_fluid, averaged over the hull length
- *  ([FAL] sec. 3.x); the yaw moment comes from its gradient along the hull.
+ *  ([FAL] ch. 2-3, the long-wavelength approximation); the yaw moment comes from
+ *  its gradient along the hull.
  *  Second order: mean drift force 1/2 rho g R^2 a^2 per metre of hull width
  *  facing the waves, along the propagation direction, and a moment turning
  *  the hull towards beam seas ([FAL] ch. 5).
@@ -463,7 +465,7 @@ static void derivative(const AqHull *h, const double *x, const double *nc, const
     const double TL = thrust(h, x[X_NL]), TR = thrust(h, x[X_NR]);
     /* Differential-thrust allocation: port prop at y = -y_prop, starboard at +y_prop. */
     const double tau[3] = {TL + TR, 0.0, h->y_prop * (TL - TR)};
-    /* C_RB(nu) nu and C_A(nu_r) nu_r ([F21] eqs. 6.51, 6.46 in 3 DOF, Y_rdot = 0).  The Munk
+    /* C_RB(nu) nu and C_A(nu_r) nu_r ([F21] ch. 6 in 3 DOF, with Y_rdot = 0).  The Munk
      * moment (X_udot - Y_vdot) u v of C_A is neglected, as in [OTR]: on this twin hull it would
      * need nonlinear damping terms that the data do not give, and it makes the boat
      * directionally unstable (every turn command saturates at the same yaw rate). */
@@ -721,7 +723,7 @@ static void write_outputs(AqModel *m, int k, double t_loc) {
     if (t_loc * rate >= (double)b->gps_k - 1e-9) {
         const double sd = RP(m, R_GPS_NOISE_STD);
         const double en = sd * rng_normal(&b->rng_sensor), ee = sd * rng_normal(&b->rng_sensor);
-        /* Flat-earth NED to geodetic ([F21] sec. 2.x), WGS-84 radii of curvature. */
+        /* Flat-earth NED to geodetic ([F21] ch. 2, flat-earth navigation), WGS-84 radii of curvature. */
         const double lat0 = RP(m, R_GPS_LAT0) * AQ_PI / 180.0;
         const double sl = sin(lat0), w = 1.0 - WGS84_E2 * sl * sl;
         const double RN = WGS84_A / sqrt(w), RM = WGS84_A * (1.0 - WGS84_E2) / (w * sqrt(w));
