@@ -25,7 +25,7 @@
  * with M = M_RB + M_A, C = C_RB + C_A using the linear-velocity-independent
  * parametrisation of C_RB and the added-mass Coriolis matrix C_A (the 3-DOF
  * maneuvering model of [F21] ch. 6; m2c() in [OTR]), and D(nu) = linear + quadratic damping
- * ([F21] sec. 6.4).  Propellers: T = k n|n|, asymmetric forward/reverse
+ * ([F21] ch. 6, hydrodynamic damping).  Propellers: T = k n|n|, asymmetric forward/reverse
  * coefficients, first-order speed lag n' = (n_c - n)/T_n [OTR].
  */
 #include "aq_model.h"
@@ -176,7 +176,7 @@ static void derive_hull(AqHull *h, double payload) {
     const double F_max = 2.0 * h->k_pos * h->n_max * h->n_max;
     h->Xu = -0.3 * F_max / U_max;
     h->Xuu = -0.7 * F_max / (U_max * U_max);
-    /* Sway: Hoerner cross-flow drag, Cd = 1.1 on both pontoons' lateral area ([F21] sec. 6.4). */
+    /* Sway: Hoerner cross-flow drag, Cd = 1.1 on both pontoons' lateral area ([F21] ch. 6; crossFlowDrag in [OTR]). */
     h->Yvv = -0.5 * AQ_RHO * 1.1 * (2.0 * L * h->draft);
     h->Yv = -(h->m - h->Yvdot) / T_sway;
     /* Yaw: time constant T_yaw and the quadratic term of [OTR] (10 x linear). */
