@@ -28,7 +28,11 @@ def _cmd_fmu_info(args: argparse.Namespace) -> int:
     if not path.is_file():
         print(f"error: {path} does not exist; build it with `aquashield fmu build --out DIR`", file=sys.stderr)
         return 2
-    md = read_model_description(str(path))
+    try:
+        md = read_model_description(str(path))
+    except Exception as e:  # fmpy raises several kinds for unreadable archives
+        print(f"error: {path} is not a readable FMU ({e})", file=sys.stderr)
+        return 2
     variables = md.modelVariables
     boats = sum(v.name.endswith(".leftPower") for v in variables)
     print(f"{path}\n  FMI {md.fmiVersion} Co-Simulation, model '{md.modelName}', GUID {md.guid}")

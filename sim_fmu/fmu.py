@@ -21,6 +21,7 @@ import contextlib
 import ctypes
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,8 +111,14 @@ class BatchFmu:
         self._fmu: FMU2Slave | None = None
         self._instantiated = False
         try:
-            extract(str(fmu_path), str(self._unzip))
-            md = read_model_description(str(self._unzip))
+            try:
+                extract(str(fmu_path), str(self._unzip))
+                md = read_model_description(str(self._unzip))
+            except (zipfile.BadZipFile, OSError, ValueError, KeyError) as e:
+                raise FmuError("open", FMI2_ERROR, [f"{fmu_path} is not a readable FMU ({e}); rebuild it with "
+                                                    "`aquashield fmu build`"]) from None
+            if md.coSimulation is None or not any(v.name.endswith(".leftPower") for v in md.modelVariables):
+                raise FmuError("open", FMI2_ERROR, [f"{fmu_path} is not an AquaDrone co-simulation FMU"])
             n_boats = sum(1 for v in md.modelVariables if v.name.endswith(".leftPower"))
             self.layout = Layout(n_boats)
             self.n_boats = n_boats

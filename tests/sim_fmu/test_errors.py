@@ -52,6 +52,13 @@ def test_a_missing_fmu_file_is_named(tmp_path):
         BatchFmu(tmp_path / "nope.fmu")
 
 
+def test_a_corrupt_fmu_file_is_refused_with_a_message(tmp_path):
+    bad = tmp_path / "broken.fmu"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(FmuError, match=r"is not a readable FMU.*aquashield fmu build"):
+        BatchFmu(bad)
+
+
 def test_closed_fmu_cannot_step():
     fmu = BatchFmu.open(1, {})
     fmu.close()
