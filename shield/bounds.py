@@ -1,0 +1,307 @@
+"""Sound output bounds of a :class:`~shield.network.Network` over batches of input boxes.
+
+Two methods, one contract: ``propagate(net, lo, hi) -> (lo_out, hi_out)`` for boxes
+``lo, hi`` of shape (B, n) and the network's first output.
+
+- :func:`interval_bounds` - interval arithmetic (Moore): each value is an interval.
+- :func:`symbolic_bounds` - symbolic linear relaxation (Neurify / DeepPoly style, forward):
+  each value ``v`` carries linear functions of the input ``A_l x + b_l <= v <= A_u x + b_u``,
+  with the triangle relaxation of unstable ReLUs (lower slope chosen adaptively), the
+  DeepPoly relaxation of sigmoid and tanh, and McCormick planes for products; its
+  concrete bounds are intersected with the interval ones.
+
+Floating point. Everything is float64. Every matrix product and sum is followed by an
+a-priori bound of its rounding error, ``|fl(sum) - sum| <= gamma_n * sum(|terms|)`` with
+``gamma_n = n u / (1 - n u)``, ``u = 2**-53`` (Higham, *Accuracy and Stability of Numerical
+Algorithms*, 2nd ed., sec. 3.1); the bound is added outward to the lower and upper
+results (coefficient errors are folded into the constant term over the box). The bound
+of the bound is covered by using ``2 * gamma_n``. Transcendental functions (tanh, used
+for sigmoid as well) are evaluated by libm with errors of a few ulp; their results are
+widened by ``ACT_MARGIN`` and clipped to the function's range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shield.network import Activation, Affine, Network, Product, Slice, _sigmoid
+
+U = 2.0 ** -53
+ACT_MARGIN = 64 * U
+"""Absolute widening of sigmoid/tanh values and relaxation lines (values are O(1))."""
+
+
+def gamma(n: int) -> float:
+    """Twice Higham's gamma_n: covers the rounding of n-term sums and of the bound itself."""
+    return 2.0 * n * U / (1.0 - n * U)
+
+
+def down(x: np.ndarray) -> np.ndarray:
+    return np.nextafter(x, -np.inf)
+
+
+def up(x: np.ndarray) -> np.ndarray:
+    return np.nextafter(x, np.inf)
+
+
+def _check_box(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.atleast_2d(np.asarray(lo, np.float64)), np.atleast_2d(np.asarray(hi, np.float64))
+    if lo.shape != hi.shape or lo.shape[1] != n:
+        raise ValueError(f"boxes lo.shape={lo.shape}, hi.shape={hi.shape}; expected (B, {n}) both")
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (lo > hi).any():
+        raise ValueError("boxes must be finite with lo <= hi in every dimension")
+    return lo, hi
+
+
+def _last_use(net: Network) -> dict[str, int]:
+    last: dict[str, int] = {}
+    for i, op in enumerate(net.ops):
+        for name in op.inputs:
+            last[name] = i
+    for name in net.outputs:
+        last[name] = len(net.ops)
+    return last
+
+
+# -------------------------------------------------------------- interval arithmetic
+def _act_interval(kind: str, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if kind == "relu":
+        return np.maximum(lo, 0.0), np.maximum(hi, 0.0)
+    f, (a, b) = (np.tanh, (-1.0, 1.0)) if kind == "tanh" else (_sigmoid, (0.0, 1.0))
+    return np.maximum(f(lo) - ACT_MARGIN, a), np.minimum(f(hi) + ACT_MARGIN, b)
+
+
+def _affine_interval(op: Affine, vals: dict) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.broadcast_to(op.bias, (next(iter(vals.values()))[0].shape[0], op.size)).copy()
+    hi = lo.copy()
+    mag = np.broadcast_to(np.abs(op.bias), lo.shape).copy()
+    n = 1
+    for w, name in zip(op.weights, op.inputs, strict=True):
+        vlo, vhi = vals[name]
+        wp, wn = np.maximum(w, 0.0), np.minimum(w, 0.0)
+        lo += vlo @ wp.T + vhi @ wn.T
+        hi += vhi @ wp.T + vlo @ wn.T
+        mag += np.maximum(np.abs(vlo), np.abs(vhi)) @ np.abs(w).T
+        n += w.shape[1]
+    err = gamma(n + 1) * mag
+    return down(lo - err), up(hi + err)
+
+
+def _product_interval(a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarray]:
+    p = np.stack([a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]])
+    return down(p.min(axis=0)), up(p.max(axis=0))
+
+
+def interval_values(net: Network, lo: np.ndarray, hi: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Interval bounds of every value of the network."""
+    lo, hi = _check_box(lo, hi, net.input_size)
+    vals: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    start = 0
+    for name, n in net.inputs:
+        vals[name] = (lo[:, start:start + n], hi[:, start:start + n])
+        start += n
+    for op in net.ops:
+        if isinstance(op, Affine):
+            vals[op.output] = _affine_interval(op, vals)
+        elif isinstance(op, Activation):
+            vals[op.output] = _act_interval(op.kind, *vals[op.input])
+        elif isinstance(op, Product):
+            vals[op.output] = _product_interval(vals[op.left], vals[op.right])
+        else:
+            vlo, vhi = vals[op.input]
+            vals[op.output] = (vlo[:, op.start:op.stop], vhi[:, op.start:op.stop])
+    return vals
+
+
+def interval_bounds(net: Network, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Interval-arithmetic bounds of the first output, (B, m) each."""
+    return interval_values(net, lo, hi)[net.outputs[0]]
+
+
+# ------------------------------------------------------------ symbolic relaxation
+@dataclass
+class Linear:
+    """Linear bounds of a value over the boxes: ``Al^T x + bl <= v <= Au^T x + bu``, and
+    concrete bounds ``[l, u]``. Shapes: A (B, n_x, d), b and l, u (B, d)."""
+
+    Al: np.ndarray
+    bl: np.ndarray
+    Au: np.ndarray
+    bu: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+
+
+class _Box:
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.lo, self.hi = lo, hi
+        self.xmax = np.maximum(np.abs(lo), np.abs(hi))  # (B, n)
+        self.n = lo.shape[1]
+
+    def fold(self, coef_mag: np.ndarray) -> np.ndarray:
+        """sum_j |coefficient error|_jk * max|x_j|: (B, n, d) -> (B, d)."""
+        return np.einsum("bj,bjk->bk", self.xmax, coef_mag)
+
+    def concretize(self, A: np.ndarray, b: np.ndarray, lower: bool) -> np.ndarray:
+        ap, an = np.maximum(A, 0.0), np.minimum(A, 0.0)
+        first, second = (self.lo, self.hi) if lower else (self.hi, self.lo)
+        val = np.einsum("bj,bjk->bk", first, ap) + np.einsum("bj,bjk->bk", second, an) + b
+        err = gamma(self.n + 1) * (self.fold(np.abs(A)) + np.abs(b))
+        return down(val - err) if lower else up(val + err)
+
+
+def _finish(box: _Box, Al, bl, Au, bu, err_l, err_u, ibp) -> Linear:  # noqa: ANN001
+    bl, bu = down(bl - err_l), up(bu + err_u)
+    l = np.maximum(box.concretize(Al, bl, True), ibp[0])
+    u = np.minimum(box.concretize(Au, bu, False), ibp[1])
+    return Linear(Al, bl, Au, bu, l, np.maximum(u, l))
+
+
+def _affine_sym(op: Affine, syms: dict[str, Linear], box: _Box, ibp) -> Linear:  # noqa: ANN001
+    B, n = box.lo.shape
+    Al = np.zeros((B, n, op.size))
+    Au = np.zeros_like(Al)
+    bl = np.broadcast_to(op.bias, (B, op.size)).copy()
+    bu = bl.copy()
+    coef_mag = np.zeros((B, op.size))  # already folded over the box
+    bias_mag = np.broadcast_to(np.abs(op.bias), (B, op.size)).copy()
+    fan = 1
+    for w, name in zip(op.weights, op.inputs, strict=True):
+        s = syms[name]
+        wp, wn = np.maximum(w, 0.0).T, np.minimum(w, 0.0).T  # (d_in, d_out)
+        Al += s.Al @ wp + s.Au @ wn
+        Au += s.Au @ wp + s.Al @ wn
+        bl += s.bl @ wp + s.bu @ wn
+        bu += s.bu @ wp + s.bl @ wn
+        fold_l, fold_u = box.fold(np.abs(s.Al)), box.fold(np.abs(s.Au))
+        coef_mag += fold_l @ np.abs(wp) + fold_u @ np.abs(wn) + fold_u @ np.abs(wp) + fold_l @ np.abs(wn)
+        bias_mag += np.abs(s.bl) @ np.abs(w).T + np.abs(s.bu) @ np.abs(w).T
+        fan += w.shape[1]
+    err = gamma(fan + 1) * (coef_mag + bias_mag)
+    return _finish(box, Al, bl, Au, bu, err, err, ibp)
+
+
+def _scaled(box: _Box, a: np.ndarray, A: np.ndarray, b: np.ndarray, c: np.ndarray):  # noqa: ANN202
+    """a*(A^T x + b) + c elementwise per neuron, with its rounding error bound."""
+    An = A * a[:, None, :]
+    bn = a * b + c
+    err = gamma(3) * (box.fold(np.abs(An)) + np.abs(a * b) + np.abs(c))
+    return An, bn, err
+
+
+def _relu_sym(s: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN001
+    l, u = s.l, s.u
+    active, dead = l >= 0.0, u <= 0.0
+    unstable = ~(active | dead)
+    span = np.where(unstable, u - l, 1.0)
+    lam = np.where(unstable, up(up(u / span)), np.where(active, 1.0, 0.0))
+    # Upper: lam * (z - l) on unstable neurons, z on active ones, 0 on dead ones.
+    shift = np.where(unstable, -lam * l, 0.0)
+    Au, bu, err_u = _scaled(box, lam, s.Au, s.bu, shift)
+    # Lower: alpha * z with alpha = 1 where the neuron is active or mostly positive.
+    alpha = np.where(active | (unstable & (u >= -l)), 1.0, 0.0)
+    Al = s.Al * alpha[:, None, :]
+    bl = s.bl * alpha
+    return _finish(box, Al, bl, Au, bu, np.zeros_like(bl), err_u, ibp)
+
+
+def _sshape_lines(kind: str, l: np.ndarray, u: np.ndarray):  # noqa: ANN202
+    """DeepPoly linear bounds (a_lo, c_lo), (a_up, c_up) of sigmoid / tanh on [l, u]."""
+    f = np.tanh if kind == "tanh" else _sigmoid
+
+    def df(z: np.ndarray) -> np.ndarray:
+        t = np.tanh(z) if kind == "tanh" else _sigmoid(z)
+        return 1.0 - t * t if kind == "tanh" else t * (1.0 - t)
+
+    fl, fu = f(l), f(u)
+    width = u - l
+    flat = width < 1e-9
+    chord = np.where(flat, 0.0, (fu - fl) / np.where(flat, 1.0, width))
+    tangent = np.minimum(df(l), df(u))
+    pos, neg = l >= 0.0, u <= 0.0
+    a_lo = np.where(pos, chord, tangent)
+    a_up = np.where(neg, chord, tangent)
+    a_lo, a_up = np.where(flat, 0.0, a_lo), np.where(flat, 0.0, a_up)
+    c_lo = fl - a_lo * l
+    c_up = fu - a_up * u
+    reach = np.maximum(np.abs(l), np.abs(u))
+    c_lo = c_lo - ACT_MARGIN * (1.0 + np.abs(c_lo) + a_lo * reach)
+    c_up = c_up + ACT_MARGIN * (1.0 + np.abs(c_up) + a_up * reach)
+    return a_lo, c_lo, a_up, c_up
+
+
+def _sshape_sym(kind: str, s: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN001
+    a_lo, c_lo, a_up, c_up = _sshape_lines(kind, s.l, s.u)
+    Al, bl, err_l = _scaled(box, a_lo, s.Al, s.bl, c_lo)
+    Au, bu, err_u = _scaled(box, a_up, s.Au, s.bu, c_up)
+    return _finish(box, Al, bl, Au, bu, err_l, err_u, ibp)
+
+
+def _pick(coef: np.ndarray, s: Linear, lower: bool) -> tuple[np.ndarray, np.ndarray]:
+    """coef * v bounded from below (or above) by the matching side of v's bounds."""
+    take_low = (coef >= 0.0) if lower else (coef < 0.0)
+    A = np.where(take_low[:, None, :], s.Al, s.Au) * coef[:, None, :]
+    b = np.where(take_low, s.bl, s.bu) * coef
+    return A, b
+
+
+def _product_sym(x: Linear, y: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN001
+    # McCormick: (x - lx)(y - ly) >= 0 and (x - lx)(uy - y) >= 0.
+    ax, bx = _pick(y.l, x, True)
+    ay, by = _pick(x.l, y, True)
+    Al, bl = ax + ay, bx + by - x.l * y.l
+    cx, dx = _pick(y.u, x, False)
+    cy, dy = _pick(x.l, y, False)
+    Au, bu = cx + cy, dx + dy - x.l * y.u
+    err_l = gamma(4) * (box.fold(np.abs(ax) + np.abs(ay)) + np.abs(bx) + np.abs(by) + np.abs(x.l * y.l))
+    err_u = gamma(4) * (box.fold(np.abs(cx) + np.abs(cy)) + np.abs(dx) + np.abs(dy) + np.abs(x.l * y.u))
+    return _finish(box, Al, bl, Au, bu, err_l, err_u, ibp)
+
+
+def symbolic_values(net: Network, lo: np.ndarray, hi: np.ndarray, keep: set[str] | None = None) -> dict[str, Linear]:
+    """Symbolic bounds of the outputs (and of ``keep``); intermediates are freed early."""
+    lo, hi = _check_box(lo, hi, net.input_size)
+    ibp = interval_values(net, lo, hi)
+    box = _Box(lo, hi)
+    B, n = lo.shape
+    syms: dict[str, Linear] = {}
+    start = 0
+    for name, size in net.inputs:
+        A = np.zeros((B, n, size))
+        A[:, np.arange(start, start + size), np.arange(size)] = 1.0
+        zero = np.zeros((B, size))
+        syms[name] = Linear(A, zero, A, zero, lo[:, start:start + size], hi[:, start:start + size])
+        start += size
+    last = _last_use(net)
+    keep = set(keep or ()) | set(net.outputs)
+    for i, op in enumerate(net.ops):
+        if isinstance(op, Affine):
+            syms[op.output] = _affine_sym(op, syms, box, ibp[op.output])
+        elif isinstance(op, Activation):
+            s = syms[op.input]
+            if op.kind == "relu":
+                syms[op.output] = _relu_sym(s, box, ibp[op.output])
+            else:
+                syms[op.output] = _sshape_sym(op.kind, s, box, ibp[op.output])
+        elif isinstance(op, Product):
+            syms[op.output] = _product_sym(syms[op.left], syms[op.right], box, ibp[op.output])
+        else:
+            s = syms[op.input]
+            sl = slice(op.start, op.stop)
+            syms[op.output] = Linear(s.Al[:, :, sl], s.bl[:, sl], s.Au[:, :, sl], s.bu[:, sl], s.l[:, sl],
+                                     s.u[:, sl])
+        for name in op.inputs:
+            if last.get(name, -1) <= i and name not in keep:
+                syms.pop(name, None)
+    return syms
+
+
+def symbolic_bounds(net: Network, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Symbolic-relaxation bounds of the first output, (B, m) each."""
+    s = symbolic_values(net, lo, hi)[net.outputs[0]]
+    return s.l, s.u
+
+
+METHODS = {"interval": interval_bounds, "symbolic": symbolic_bounds}
