@@ -1,0 +1,343 @@
+"""Independent sub-boxes: bisection, decision, counterexample search, violation metric.
+
+Each input box is bisected into sub-boxes that are decided on their own: *holds* (no
+point of it is a counterexample), *violated* (every point is) or *unknown* (split it
+again, down to ``max_depth`` or until the time budget is spent). Boxes are processed in
+batches; a batch is a pure function of (network, spec, method, boxes), so batches can run
+in worker processes here, or on other machines later, and be merged in any order.
+
+The bisection tree is kept (node arrays) and becomes the shield index.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from enum import IntEnum
+from pathlib import Path
+
+import numpy as np
+
+from shield.bounds import interval_bounds, symbolic_values
+from shield.network import Network
+from shield.spec import Spec
+
+
+class Label(IntEnum):
+    HOLDS = 0
+    VIOLATED = 1
+    UNKNOWN = 2
+    SPLIT = 3
+    """An internal node of the tree."""
+
+
+class Method(IntEnum):
+    INTERVAL = 0
+    SYMBOLIC = 1
+
+
+class Outcome(IntEnum):
+    """Result of one property (and the CLI's exit code minus 10)."""
+
+    HOLDS = 0
+    VIOLATED = 1
+    UNKNOWN = 2
+
+
+# ----------------------------------------------------------------- one batch
+@dataclass
+class BatchResult:
+    labels: np.ndarray
+    """(B,) Label per box (HOLDS, VIOLATED or UNKNOWN)."""
+    split_dims: np.ndarray
+    """(B,) dimension to bisect for unknown boxes."""
+    counterexample: np.ndarray | None
+    """A float64 point (in some box) whose output satisfies the unsafe condition, if found."""
+
+
+def _spec_net(net: Network, spec: Spec) -> tuple[Network, list[slice]]:
+    C, d, rows = spec.stacked()
+    return net.with_output_map(C, d), rows
+
+
+def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: np.ndarray,
+                 search: bool = True) -> BatchResult:
+    """Decides a batch of boxes (B, n); pure, picklable inputs and outputs."""
+    snet, rows = _spec_net(net, spec)
+    B, n = lo.shape
+    A = None
+    if method is Method.SYMBOLIC:
+        s = symbolic_values(snet, lo, hi)[snet.outputs[0]]
+        gl, gu, A = s.l, s.u, s.Al
+    else:
+        gl, gu = interval_bounds(snet, lo, hi)
+    # holds: every clause has a row that is certainly > 0; violated: a clause certainly <= 0.
+    holds = np.ones(B, bool)
+    violated = np.zeros(B, bool)
+    best_row = np.zeros(B, np.intp)
+    best_gap = np.full(B, np.inf)
+    for r in rows:
+        holds &= (gl[:, r] > 0.0).any(axis=1)
+        violated |= (gu[:, r] <= 0.0).all(axis=1)
+        # The clause closest to being refuted: its row with the largest lower bound.
+        k = r.start + gl[:, r].argmax(axis=1)
+        gap = gl[np.arange(B), k]
+        better = gap < best_gap
+        best_row = np.where(better, k, best_row)
+        best_gap = np.where(better, gap, best_gap)
+    labels = np.where(holds, Label.HOLDS, np.where(violated, Label.VIOLATED, Label.UNKNOWN)).astype(np.uint8)
+    unknown = labels == Label.UNKNOWN
+    width = hi - lo
+    split = np.zeros(B, np.intp)
+    cex = None
+    if unknown.any():
+        idx = np.flatnonzero(unknown)
+        if A is not None:
+            # Smear: |coefficient of x_j| in the row's lower bound, times the width of x_j.
+            coef = A[idx, :, best_row[idx]]
+            score = np.abs(coef) * width[idx]
+        else:
+            coef = _finite_gradient(snet, lo[idx], hi[idx], best_row[idx])
+            score = np.abs(coef) * width[idx]
+        score = np.where(width[idx] > 0, score + 1e-300 * width[idx], -1.0)
+        split[idx] = score.argmax(axis=1)
+        if search:
+            cex = _search(snet, rows, lo[idx], hi[idx], coef)
+    return BatchResult(labels, split, cex)
+
+
+def _finite_gradient(snet: Network, lo: np.ndarray, hi: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """Gradient of output ``row`` at each box centre by central differences (B, n)."""
+    B, n = lo.shape
+    c = 0.5 * (lo + hi)
+    h = np.maximum(1e-4 * (hi - lo), 1e-9)
+    pts = np.repeat(c[:, None, :], 2 * n, axis=1)
+    eye = np.eye(n)
+    pts[:, :n] += eye * h[:, None, :]
+    pts[:, n:] -= eye * h[:, None, :]
+    g = snet.evaluate(pts.reshape(-1, n)).reshape(B, 2 * n, -1)[np.arange(B), :, row]
+    return (g[:, :n] - g[:, n:]) / (2 * h)
+
+
+def _search(snet: Network, rows: list[slice], lo: np.ndarray, hi: np.ndarray, coef: np.ndarray) -> np.ndarray | None:
+    """Candidate points: centres, the vertex that minimises the guiding row, a few
+    projected-gradient steps from the centre and random points; returns one that is a
+    counterexample in float64, if any."""
+    rng = np.random.default_rng(0)
+    B, n = lo.shape
+    cands = [0.5 * (lo + hi), np.where(coef > 0, lo, hi)]
+    x = cands[0].copy()
+    step = 0.25 * (hi - lo)
+    for _ in range(3):
+        x = np.clip(x - step * np.sign(coef), lo, hi)
+        cands.append(x.copy())
+        step *= 0.5
+    cands.append(lo + (hi - lo) * rng.random((B, n)))
+    pts = np.concatenate(cands)
+    g = snet.evaluate(pts)
+    for r in rows:
+        hit = (g[:, r] <= 0.0).all(axis=1)
+        if hit.any():
+            return pts[np.flatnonzero(hit)[0]].copy()
+    return None
+
+
+# ---------------------------------------------------------------- the search
+@dataclass
+class Tree:
+    """Bisection forest: node arrays; roots are the first ``n_roots`` nodes."""
+
+    lo: list[np.ndarray]
+    hi: list[np.ndarray]
+    n_roots: int
+    dim: list[int] = field(default_factory=list)
+    value: list[float] = field(default_factory=list)
+    left: list[int] = field(default_factory=list)
+    label: list[int] = field(default_factory=list)
+    depth: list[int] = field(default_factory=list)
+
+    def add(self, depth: int) -> int:
+        self.dim.append(-1)
+        self.value.append(0.0)
+        self.left.append(-1)
+        self.label.append(int(Label.UNKNOWN))
+        self.depth.append(depth)
+        return len(self.label) - 1
+
+
+@dataclass
+class Result:
+    spec: str
+    outcome: Outcome
+    violation_lower: float
+    violation_upper: float
+    counterexample: list[float] | None
+    boxes: dict[str, int]
+    seconds: float
+    method: str
+    tree: Tree
+    timed_out: bool
+
+
+def _volume(lo: np.ndarray, hi: np.ndarray) -> float:
+    w = hi - lo
+    return float(np.prod(w[w > 0])) if (w > 0).any() else 1.0
+
+
+def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s: float = 60.0,
+           max_depth: int = 60, batch: int = 512, workers: int = 1, stop_at_counterexample: bool = True,
+           confirm=None, progress=None) -> Result:  # noqa: ANN001
+    """Decides ``spec`` on ``net``; see the module docstring.
+
+    ``confirm(x) -> bool`` re-checks a float64 counterexample on the real model (e.g. with
+    onnxruntime); an unconfirmed candidate is ignored. ``progress(decided_fraction)`` is
+    called after each batch.
+    """
+    t0 = time.perf_counter()
+    tree = Tree([b[0] for b in spec.boxes], [b[1] for b in spec.boxes], len(spec.boxes))
+    frontier: list[tuple[int, np.ndarray, np.ndarray]] = []
+    for lo, hi in spec.boxes:
+        frontier.append((tree.add(0), lo.astype(np.float64), hi.astype(np.float64)))
+    vols = [_volume(lo, hi) for lo, hi in spec.boxes]
+    total = sum(vols)
+    root_of: dict[int, int] = {i: i for i in range(len(spec.boxes))}
+    decided_vol = {Label.HOLDS: 0.0, Label.VIOLATED: 0.0}
+    cex: np.ndarray | None = None
+    timed_out = False
+    pool: Executor | None = None
+    if workers > 1:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(net, spec))
+    try:
+        while frontier:
+            if time.perf_counter() - t0 > timeout_s:
+                timed_out = True
+                break
+            chunks = []
+            per_chunk = max(1, min(batch, math.ceil(len(frontier) / max(workers, 1))))
+            for _ in range(max(workers, 1)):
+                if not frontier:
+                    break
+                take, frontier = frontier[:per_chunk], frontier[per_chunk:]
+                chunks.append(take)
+            if pool is not None:
+                futures = [pool.submit(_worker_decide, int(method), np.stack([c[1] for c in ch]),
+                                       np.stack([c[2] for c in ch])) for ch in chunks]
+                results = [f.result() for f in futures]
+            else:
+                results = [decide_batch(net, spec, method, np.stack([c[1] for c in ch]), np.stack([c[2] for c in ch]))
+                           for ch in chunks]
+            for ch, res in zip(chunks, results, strict=True):
+                if res.counterexample is not None and cex is None and (confirm is None or confirm(res.counterexample)):
+                    cex = res.counterexample
+                for (node, lo, hi), lab, dim in zip(ch, res.labels, res.split_dims, strict=True):
+                    frac = 0.5 ** tree.depth[node] * vols[root_of[node]] / total
+                    if lab != Label.UNKNOWN:
+                        tree.label[node] = int(lab)
+                        decided_vol[Label(lab)] += frac
+                        continue
+                    if tree.depth[node] >= max_depth or hi[dim] <= lo[dim]:
+                        continue  # stays an unknown leaf
+                    mid = 0.5 * (lo[dim] + hi[dim])
+                    if not lo[dim] < mid < hi[dim]:
+                        continue  # cannot bisect further in floating point
+                    left = tree.add(tree.depth[node] + 1)
+                    right = tree.add(tree.depth[node] + 1)
+                    root_of[left] = root_of[right] = root_of[node]
+                    tree.dim[node], tree.value[node], tree.left[node] = int(dim), float(mid), left
+                    tree.label[node] = int(Label.SPLIT)
+                    lhi, rlo = hi.copy(), lo.copy()
+                    lhi[dim], rlo[dim] = mid, mid
+                    frontier.append((left, lo, lhi))
+                    frontier.append((right, rlo, hi))
+            if progress is not None:
+                progress(decided_vol[Label.HOLDS] + decided_vol[Label.VIOLATED])
+            if cex is not None and stop_at_counterexample:
+                break
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    counts = {"holds": 0, "violated": 0, "unknown": 0}
+    for lab in tree.label:
+        if lab != Label.SPLIT:
+            counts[Label(lab).name.lower()] += 1
+    v_lo = decided_vol[Label.VIOLATED]
+    v_hi = 1.0 - decided_vol[Label.HOLDS]
+    if cex is not None:
+        outcome = Outcome.VIOLATED
+    elif counts["unknown"] == 0 and counts["violated"] == 0 and not frontier:
+        outcome = Outcome.HOLDS
+    elif counts["violated"] > 0:
+        outcome = Outcome.VIOLATED  # a whole box is unsafe: any of its points is a counterexample
+        vnode = tree.label.index(int(Label.VIOLATED))
+        cex = _node_centre(tree, vnode)
+    else:
+        outcome = Outcome.UNKNOWN
+    return Result(spec.name, outcome, v_lo, max(v_hi, v_lo), None if cex is None else [float(v) for v in cex],
+                  counts, time.perf_counter() - t0, method.name.lower(), tree, timed_out)
+
+
+def _node_centre(tree: Tree, node: int) -> np.ndarray:
+    """Centre of a node's box, by descending from its root."""
+    for root in range(tree.n_roots):
+        lo, hi = tree.lo[root].copy(), tree.hi[root].copy()
+        path = _path(tree, root, node)
+        if path is None:
+            continue
+        for parent, went_left in path:
+            d, v = tree.dim[parent], tree.value[parent]
+            if went_left:
+                hi[d] = v
+            else:
+                lo[d] = v
+        return 0.5 * (lo + hi)
+    raise ValueError(f"node {node} is not in the tree")
+
+
+def _path(tree: Tree, root: int, node: int) -> list[tuple[int, bool]] | None:
+    stack = [(root, [])]
+    while stack:
+        cur, path = stack.pop()
+        if cur == node:
+            return path
+        left = tree.left[cur]
+        if left >= 0:
+            stack.append((left, [*path, (cur, True)]))
+            stack.append((left + 1, [*path, (cur, False)]))
+    return None
+
+
+# ------------------------------------------------------------------ workers
+_W: dict = {}
+
+
+def _worker_init(net: Network, spec: Spec) -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _W["net"], _W["spec"] = net, spec
+
+
+def _worker_decide(method: int, lo: np.ndarray, hi: np.ndarray) -> BatchResult:
+    return decide_batch(_W["net"], _W["spec"], Method(method), lo, hi)
+
+
+def ort_confirmer(model_path: str | Path, spec: Spec, input_names: list[tuple[str, int]]):  # noqa: ANN201
+    """``confirm(x)``: runs the ONNX model with onnxruntime on ``x`` and checks the unsafe set."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    sess = ort.InferenceSession(str(model_path), opts, providers=["CPUExecutionProvider"])
+    meta = {i.name: i for i in sess.get_inputs()}
+
+    def confirm(x: np.ndarray) -> bool:
+        feeds, start = {}, 0
+        for name, n in input_names:
+            shape = [d if isinstance(d, int) and d > 0 else 1 for d in meta[name].shape]
+            feeds[name] = np.asarray(x[start:start + n], np.float32).reshape(shape)
+            start += n
+        y = np.asarray(sess.run(None, feeds)[0], np.float64).reshape(1, -1)
+        return bool(spec.is_counterexample(y)[0])
+
+    return confirm
