@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shield.bounds import interval_bounds, symbolic_values
+from shield.bounds import backsub_values, interval_bounds
 from shield.network import Network
 from shield.spec import Spec
 
@@ -67,11 +67,12 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
                  search: bool = True) -> BatchResult:
     """Decides a batch of boxes (B, n); pure, picklable inputs and outputs."""
     snet, rows = _spec_net(net, spec)
-    B, n = lo.shape
+    B, _n = lo.shape
     A = None
     if method is Method.SYMBOLIC:
-        s = symbolic_values(snet, lo, hi)[snet.outputs[0]]
-        gl, gu, A = s.l, s.u, s.Al
+        fwd: dict = {}
+        gl, gu = backsub_values(snet, lo, hi, forward_out=fwd)[snet.outputs[0]]
+        A = fwd[snet.outputs[0]].Al
     else:
         gl, gu = interval_bounds(snet, lo, hi)
     # holds: every clause has a row that is certainly > 0; violated: a clause certainly <= 0.
@@ -189,7 +190,7 @@ def _volume(lo: np.ndarray, hi: np.ndarray) -> float:
 
 def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s: float = 60.0,
            max_depth: int = 60, batch: int = 512, workers: int = 1, stop_at_counterexample: bool = True,
-           confirm=None, progress=None) -> Result:  # noqa: ANN001
+           confirm=None, progress=None) -> Result:
     """Decides ``spec`` on ``net``; see the module docstring.
 
     ``confirm(x) -> bool`` re-checks a float64 counterexample on the real model (e.g. with
@@ -322,7 +323,7 @@ def _worker_decide(method: int, lo: np.ndarray, hi: np.ndarray) -> BatchResult:
     return decide_batch(_W["net"], _W["spec"], Method(method), lo, hi)
 
 
-def ort_confirmer(model_path: str | Path, spec: Spec, input_names: list[tuple[str, int]]):  # noqa: ANN201
+def ort_confirmer(model_path: str | Path, spec: Spec, input_names: list[tuple[str, int]]):
     """``confirm(x)``: runs the ONNX model with onnxruntime on ``x`` and checks the unsafe set."""
     import onnxruntime as ort
 

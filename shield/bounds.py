@@ -152,14 +152,14 @@ class _Box:
         return down(val - err) if lower else up(val + err)
 
 
-def _finish(box: _Box, Al, bl, Au, bu, err_l, err_u, ibp) -> Linear:  # noqa: ANN001
+def _finish(box: _Box, Al, bl, Au, bu, err_l, err_u, ibp) -> Linear:
     bl, bu = down(bl - err_l), up(bu + err_u)
     l = np.maximum(box.concretize(Al, bl, True), ibp[0])
     u = np.minimum(box.concretize(Au, bu, False), ibp[1])
     return Linear(Al, bl, Au, bu, l, np.maximum(u, l))
 
 
-def _affine_sym(op: Affine, syms: dict[str, Linear], box: _Box, ibp) -> Linear:  # noqa: ANN001
+def _affine_sym(op: Affine, syms: dict[str, Linear], box: _Box, ibp) -> Linear:
     B, n = box.lo.shape
     Al = np.zeros((B, n, op.size))
     Au = np.zeros_like(Al)
@@ -183,7 +183,7 @@ def _affine_sym(op: Affine, syms: dict[str, Linear], box: _Box, ibp) -> Linear: 
     return _finish(box, Al, bl, Au, bu, err, err, ibp)
 
 
-def _scaled(box: _Box, a: np.ndarray, A: np.ndarray, b: np.ndarray, c: np.ndarray):  # noqa: ANN202
+def _scaled(box: _Box, a: np.ndarray, A: np.ndarray, b: np.ndarray, c: np.ndarray):
     """a*(A^T x + b) + c elementwise per neuron, with its rounding error bound."""
     An = A * a[:, None, :]
     bn = a * b + c
@@ -191,7 +191,7 @@ def _scaled(box: _Box, a: np.ndarray, A: np.ndarray, b: np.ndarray, c: np.ndarra
     return An, bn, err
 
 
-def _relu_sym(s: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN001
+def _relu_sym(s: Linear, box: _Box, ibp) -> Linear:
     l, u = s.l, s.u
     active, dead = l >= 0.0, u <= 0.0
     unstable = ~(active | dead)
@@ -207,7 +207,7 @@ def _relu_sym(s: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN001
     return _finish(box, Al, bl, Au, bu, np.zeros_like(bl), err_u, ibp)
 
 
-def _sshape_lines(kind: str, l: np.ndarray, u: np.ndarray):  # noqa: ANN202
+def _sshape_lines(kind: str, l: np.ndarray, u: np.ndarray):
     """DeepPoly linear bounds (a_lo, c_lo), (a_up, c_up) of sigmoid / tanh on [l, u]."""
     f = np.tanh if kind == "tanh" else _sigmoid
 
@@ -232,7 +232,7 @@ def _sshape_lines(kind: str, l: np.ndarray, u: np.ndarray):  # noqa: ANN202
     return a_lo, c_lo, a_up, c_up
 
 
-def _sshape_sym(kind: str, s: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN001
+def _sshape_sym(kind: str, s: Linear, box: _Box, ibp) -> Linear:
     a_lo, c_lo, a_up, c_up = _sshape_lines(kind, s.l, s.u)
     Al, bl, err_l = _scaled(box, a_lo, s.Al, s.bl, c_lo)
     Au, bu, err_u = _scaled(box, a_up, s.Au, s.bu, c_up)
@@ -247,7 +247,7 @@ def _pick(coef: np.ndarray, s: Linear, lower: bool) -> tuple[np.ndarray, np.ndar
     return A, b
 
 
-def _product_sym(x: Linear, y: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN001
+def _product_sym(x: Linear, y: Linear, box: _Box, ibp) -> Linear:
     # McCormick: (x - lx)(y - ly) >= 0 and (x - lx)(uy - y) >= 0.
     ax, bx = _pick(y.l, x, True)
     ay, by = _pick(x.l, y, True)
@@ -260,8 +260,10 @@ def _product_sym(x: Linear, y: Linear, box: _Box, ibp) -> Linear:  # noqa: ANN00
     return _finish(box, Al, bl, Au, bu, err_l, err_u, ibp)
 
 
-def symbolic_values(net: Network, lo: np.ndarray, hi: np.ndarray, keep: set[str] | None = None) -> dict[str, Linear]:
-    """Symbolic bounds of the outputs (and of ``keep``); intermediates are freed early."""
+def symbolic_values(net: Network, lo: np.ndarray, hi: np.ndarray, keep: set[str] | None = None,
+                    bounds_out: dict | None = None) -> dict[str, Linear]:
+    """Symbolic bounds of the outputs (and of ``keep``); intermediates are freed early.
+    ``bounds_out``, when given, receives the concrete bounds (l, u) of every value."""
     lo, hi = _check_box(lo, hi, net.input_size)
     ibp = interval_values(net, lo, hi)
     box = _Box(lo, hi)
@@ -292,6 +294,8 @@ def symbolic_values(net: Network, lo: np.ndarray, hi: np.ndarray, keep: set[str]
             sl = slice(op.start, op.stop)
             syms[op.output] = Linear(s.Al[:, :, sl], s.bl[:, sl], s.Au[:, :, sl], s.bu[:, sl], s.l[:, sl],
                                      s.u[:, sl])
+        if bounds_out is not None:
+            bounds_out[op.output] = (syms[op.output].l, syms[op.output].u)
         for name in op.inputs:
             if last.get(name, -1) <= i and name not in keep:
                 syms.pop(name, None)
@@ -305,3 +309,149 @@ def symbolic_bounds(net: Network, lo: np.ndarray, hi: np.ndarray) -> tuple[np.nd
 
 
 METHODS = {"interval": interval_bounds, "symbolic": symbolic_bounds}
+
+
+# ------------------------------------------------------------- back-substitution
+@dataclass
+class _Relax:
+    """Linear bounds of an activation's output in terms of its input, per neuron (B, d):
+    ``a_lo z + c_lo <= f(z) <= a_up z + c_up`` with float constants that are valid as stored."""
+
+    a_lo: np.ndarray
+    c_lo: np.ndarray
+    a_up: np.ndarray
+    c_up: np.ndarray
+
+
+def _relu_relax(l: np.ndarray, u: np.ndarray) -> _Relax:
+    active, dead = l >= 0.0, u <= 0.0
+    unstable = ~(active | dead)
+    span = np.where(unstable, u - l, 1.0)
+    lam = np.where(unstable, up(up(u / span)), np.where(active, 1.0, 0.0))
+    c_up = np.where(unstable, up(-lam * l), 0.0)
+    a_lo = np.where(active | (unstable & (u >= -l)), 1.0, 0.0)
+    return _Relax(a_lo, np.zeros_like(l), lam, c_up)
+
+
+def _backward_lower(net: Network, upto: int, name: str, lam: np.ndarray, conc: dict, relax: dict,
+                    box: _Box) -> np.ndarray:
+    """Sound lower bound of ``lam . v_name`` (lam: (B, K, d)) by substituting the relaxations
+    of ops ``upto-1 .. 0`` back to the input box. (B, K)."""
+    B, K = lam.shape[:2]
+    coef: dict[str, np.ndarray] = {name: lam}
+    bias = np.zeros((B, K))
+    err = np.zeros((B, K))
+
+    def vmax(v: str) -> np.ndarray:  # (B, 1, d) magnitudes for folding coefficient errors
+        lo_, hi_ = conc[v]
+        return np.maximum(np.abs(lo_), np.abs(hi_))[:, None, :]
+
+    def add(v: str, c: np.ndarray) -> None:
+        if v in coef:
+            coef[v] = coef[v] + c
+        else:
+            coef[v] = c
+
+    for i in range(upto - 1, -1, -1):
+        op = net.ops[i]
+        L = coef.pop(op.output, None)
+        if L is None:
+            continue
+        absL = np.abs(L)
+        if isinstance(op, Affine):
+            bias += L @ op.bias
+            err += gamma(op.size + 2) * (absL @ np.abs(op.bias))
+            for w, v in zip(op.weights, op.inputs, strict=True):
+                c = L @ w
+                add(v, c)
+                err += gamma(op.size + 2) * ((absL @ np.abs(w)) * vmax(v)).sum(axis=2)
+        elif isinstance(op, Activation):
+            r = relax[op.output]
+            Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
+            c = Lp * r.a_lo[:, None, :] + Ln * r.a_up[:, None, :]
+            add(op.input, c)
+            t = Lp * r.c_lo[:, None, :] + Ln * r.c_up[:, None, :]
+            bias += t.sum(axis=2)
+            err += gamma(op.size + 3) * ((np.abs(c) * vmax(op.input)).sum(axis=2) + np.abs(t).sum(axis=2))
+        elif isinstance(op, Product):
+            (lx, _ux), (ly, uy) = conc[op.left], conc[op.right]
+            Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
+            # lower plane  z >= ly x + lx y - lx ly ; upper plane  z <= uy x + lx y - lx uy
+            cx = Lp * ly[:, None, :] + Ln * uy[:, None, :]
+            cy = L * lx[:, None, :]
+            add(op.left, cx)
+            add(op.right, cy)
+            t = -(Lp * (lx * ly)[:, None, :] + Ln * (lx * uy)[:, None, :])
+            bias += t.sum(axis=2)
+            err += gamma(op.size + 4) * ((np.abs(cx) * vmax(op.left)).sum(axis=2)
+                                         + (np.abs(cy) * vmax(op.right)).sum(axis=2) + 2 * np.abs(t).sum(axis=2))
+        else:  # Slice
+            full = np.zeros((B, K, net.sizes[op.input]))
+            full[:, :, op.start:op.stop] = L
+            add(op.input, full)
+    value = bias.copy()
+    start = 0
+    for v, n in net.inputs:
+        c = coef.pop(v, None)
+        if c is not None:
+            lo, hi = box.lo[:, None, start:start + n], box.hi[:, None, start:start + n]
+            value += (np.maximum(c, 0.0) * lo + np.minimum(c, 0.0) * hi).sum(axis=2)
+            err += gamma(n + 2) * (np.abs(c) * np.maximum(np.abs(lo), np.abs(hi))).sum(axis=2)
+        start += n
+    if coef:
+        raise RuntimeError(f"back-substitution left values {sorted(coef)} unresolved")  # pragma: no cover
+    err += gamma(4) * (np.abs(bias) + np.abs(value))
+    return down(value - err)
+
+
+def backsub_values(net: Network, lo: np.ndarray, hi: np.ndarray, refine_max: int = 64,
+                   forward_out: dict | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Concrete bounds of every value: interval and forward-symbolic bounds, refined by
+    back-substitution (DeepPoly / CROWN style) for the inputs of activations and products
+    with at most ``refine_max`` neurons, and for the outputs. ``forward_out`` receives the
+    forward symbolic bounds (:class:`Linear`) of the outputs."""
+    lo, hi = _check_box(lo, hi, net.input_size)
+    box = _Box(lo, hi)
+    conc: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    fwd = symbolic_values(net, lo, hi, bounds_out=conc)  # already intersected with intervals
+    if forward_out is not None:
+        forward_out.update({k: fwd[k] for k in net.outputs})
+    start = 0
+    for v, n in net.inputs:
+        conc[v] = (lo[:, start:start + n], hi[:, start:start + n])
+        start += n
+    consumers: dict[str, list] = {}
+    for op in net.ops:
+        for v in op.inputs:
+            consumers.setdefault(v, []).append(op)
+    relax: dict[str, _Relax] = {}
+    B = lo.shape[0]
+    for i, op in enumerate(net.ops):
+        name = op.output
+        needs = name in net.outputs or any(not isinstance(c, Affine | Slice) for c in consumers.get(name, ()))
+        if isinstance(op, Affine) and needs and (op.size <= refine_max or name in net.outputs):
+            eye = np.broadcast_to(np.eye(op.size), (B, op.size, op.size))
+            lower = _backward_lower(net, i + 1, name, eye, conc, relax, box)
+            upper = -_backward_lower(net, i + 1, name, -eye, conc, relax, box)
+            l0, u0 = conc[name]
+            conc[name] = (np.maximum(l0, lower), np.maximum(np.minimum(u0, upper), np.maximum(l0, lower)))
+        if isinstance(op, Activation):
+            l, u = conc[op.input]
+            if op.kind == "relu":
+                relax[name] = _relu_relax(l, u)
+                conc[name] = (np.maximum(l, 0.0), np.maximum(u, 0.0))
+            else:
+                relax[name] = _Relax(*_sshape_lines(op.kind, l, u))
+                conc[name] = _act_interval(op.kind, l, u)
+        elif isinstance(op, Slice):
+            l, u = conc[op.input]
+            conc[name] = (l[:, op.start:op.stop], u[:, op.start:op.stop])
+    return conc
+
+
+def backsub_bounds(net: Network, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Back-substitution bounds of the first output, (B, m) each."""
+    return backsub_values(net, lo, hi)[net.outputs[0]]
+
+
+METHODS["backsub"] = backsub_bounds

@@ -163,7 +163,7 @@ def file_sha256(path: str | Path) -> str:
 
 
 class _Builder:
-    def __init__(self, graph) -> None:  # noqa: ANN001
+    def __init__(self, graph) -> None:
         from onnx import numpy_helper
 
         self.consts: dict[str, np.ndarray] = {
@@ -193,13 +193,13 @@ class _Builder:
         self.emit(Affine(out, (var,), (np.ascontiguousarray(w, np.float64),), np.asarray(b, np.float64).ravel()))
 
 
-def _attrs(node) -> dict:  # noqa: ANN001
+def _attrs(node) -> dict:
     from onnx import helper
 
     return {a.name: helper.get_attribute_value(a) for a in node.attribute}
 
 
-def _where(node) -> str:  # noqa: ANN001
+def _where(node) -> str:
     return f"node {node.name or '(unnamed)'} ({node.op_type}, outputs {list(node.output)})"
 
 
@@ -238,7 +238,7 @@ def load_onnx(path: str | Path) -> Network:
     return net
 
 
-def _convert(b: _Builder, node) -> None:  # noqa: ANN001, C901
+def _convert(b: _Builder, node) -> None:
     op = node.op_type
     ins, outs = list(node.input), list(node.output)
     attrs = _attrs(node)
@@ -316,21 +316,21 @@ def _resolve(b: _Builder, name: str) -> str:
     return name
 
 
-def _need_var(b: _Builder, name: str, node) -> str:  # noqa: ANN001
+def _need_var(b: _Builder, name: str, node) -> str:
     v = b.var(name)
     if v is None:
         raise NetworkError(f"{_where(node)}: input {name} is a constant; fold constant subgraphs before export")
     return v
 
 
-def _const(b: _Builder, name: str, node) -> np.ndarray:  # noqa: ANN001
+def _const(b: _Builder, name: str, node) -> np.ndarray:
     key = _resolve(b, name)
     if key not in b.consts:
         raise NetworkError(f"{_where(node)}: input {name} must be a constant (weights), but it is a variable")
     return np.asarray(b.consts[key], np.float64)
 
 
-def _lstm(b: _Builder, node, ins: Sequence[str], outs: Sequence[str], attrs: dict) -> None:  # noqa: ANN001
+def _lstm(b: _Builder, node, ins: Sequence[str], outs: Sequence[str], attrs: dict) -> None:
     """One-step, forward, batch-1 ONNX LSTM (gate order i, o, f, c), decomposed."""
     hidden = int(attrs.get("hidden_size", 0))
     direction = attrs.get("direction", b"forward")

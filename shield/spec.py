@@ -98,7 +98,7 @@ def _parse_sexprs(text: str, where: str) -> list:
 _VAR = re.compile(r"^([XY])_(\d+)$")
 
 
-def _linear(term, nx: int, ny: int, where: str) -> tuple[np.ndarray, float]:  # noqa: ANN001
+def _linear(term, nx: int, ny: int, where: str) -> tuple[np.ndarray, float]:
     """A term as (coefficients over [X; Y], constant)."""
     coef = np.zeros(nx + ny)
     if isinstance(term, str):
@@ -131,7 +131,7 @@ def _linear(term, nx: int, ny: int, where: str) -> tuple[np.ndarray, float]:  # 
     raise SpecError(f"{where}: unsupported operator {op!r} in a term")
 
 
-def _dnf(expr, nx: int, ny: int, where: str) -> list[list[tuple[np.ndarray, float]]]:  # noqa: ANN001
+def _dnf(expr, nx: int, ny: int, where: str) -> list[list[tuple[np.ndarray, float]]]:
     """A formula as a list of clauses of atoms ``a . [X; Y] <= b``."""
     if not isinstance(expr, list) or not expr:
         raise SpecError(f"{where}: expected a formula, got {expr!r}")
