@@ -160,6 +160,22 @@ class Tree:
     label: list[int] = field(default_factory=list)
     depth: list[int] = field(default_factory=list)
 
+    def leaves(self):
+        """Yields (node, lo, hi, Label) for every leaf, by descending from the roots."""
+        for root in range(self.n_roots):
+            stack = [(root, self.lo[root], self.hi[root])]
+            while stack:
+                node, lo, hi = stack.pop()
+                left = self.left[node]
+                if left < 0:
+                    yield node, lo, hi, Label(self.label[node])
+                    continue
+                d, v = self.dim[node], self.value[node]
+                lhi, rlo = hi.copy(), lo.copy()
+                lhi[d], rlo[d] = v, v
+                stack.append((left, lo, lhi))
+                stack.append((left + 1, rlo, hi))
+
     def add(self, depth: int) -> int:
         self.dim.append(-1)
         self.value.append(0.0)
