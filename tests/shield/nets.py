@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ def mlp(path: Path, sizes: list[int], acts: list[str], seed: int = 0, old_ir: bo
     """A dense network; ``acts[i]`` follows layer i (the last layer is linear)."""
     rng = np.random.default_rng(seed)
     nodes, inits, prev = [], [], "x"
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+    for i, (a, b) in enumerate(itertools.pairwise(sizes)):
         w = rng.normal(0, 1.0 / np.sqrt(a), (a, b))
         bias = rng.normal(0, 0.3, b)
         if gemm:

@@ -14,8 +14,13 @@ from shield.spec import Clause, Spec, argmax_clauses, load_vnnlib
 from tests.shield.nets import mlp
 
 
+def instances(path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def test_cartpole_suite_is_decided_and_never_contradicts_the_ground_truth(benchmarks):
-    rows = list(csv.DictReader(open(benchmarks / "cartpole/instances.csv")))
+    rows = instances(benchmarks / "cartpole/instances.csv")
     net = load_onnx(benchmarks / "cartpole" / rows[0]["onnx"])
     decided = 0
     for r in rows:
@@ -32,7 +37,7 @@ def test_cartpole_suite_is_decided_and_never_contradicts_the_ground_truth(benchm
 @pytest.mark.parametrize("method", [Method.INTERVAL, Method.SYMBOLIC])
 def test_acasxu_suite_never_contradicts_the_ground_truth(benchmarks, method):
     budget = float(os.environ.get("AQUASHIELD_ACAS_SECONDS", "1.5"))
-    rows = list(csv.DictReader(open(benchmarks / "acasxu/instances.csv")))
+    rows = instances(benchmarks / "acasxu/instances.csv")
     wrong, decided = [], 0
     for r in rows:
         net = load_onnx(benchmarks / "acasxu" / r["onnx"])
