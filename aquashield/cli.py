@@ -1,7 +1,7 @@
 """``aquashield``: one command line for the toolchain.
 
-Subcommands so far: ``fmu build``, ``fmu info``, ``bench sim``, ``demo``. Later issues
-add ``train``, ``verify``, ``sitl`` and ``run``.
+Subcommands so far: ``fmu build``, ``fmu info``, ``verify``, ``bench sim|verify|index``,
+``demo``. Later issues add ``train``, ``sitl`` and ``run``.
 """
 
 from __future__ import annotations
@@ -59,6 +59,34 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from shield.bab import Method
+    from shield.verify import VerifyConfig, main_verify
+
+    cfg = VerifyConfig(Path(args.model), Path(args.spec), args.timeout, args.workers, Method[args.method.upper()],
+                       args.max_depth, Path(args.index) if args.index else None,
+                       Path(args.report) if args.report else None)
+    if cfg.timeout_s <= 0:
+        raise ValueError(f"--timeout {cfg.timeout_s} must be positive (seconds per property)")
+    return main_verify(cfg, args.json)
+
+
+def _cmd_bench_verify(args: argparse.Namespace) -> int:
+    from shield.bab import Method
+    from shield.bench_verify import run
+
+    methods = tuple(Method[m.upper()] for m in args.methods.split(","))
+    print(run(args.timeout, args.workers, tuple(args.suites.split(",")), methods))
+    return 0
+
+
+def _cmd_bench_index(args: argparse.Namespace) -> int:
+    from shield.bench_index import run
+
+    print(run(args.queries))
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from sim_fmu.demo import run_demo
 
@@ -91,6 +119,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default="training", help="scenario name or TOML path (default: training)")
     s.set_defaults(func=_cmd_bench_sim)
 
+    bv = bsub.add_parser("verify", help="completeness on the VNN-COMP suites (ACAS Xu, cartpole)")
+    bv.add_argument("--timeout", type=float, default=60.0, help="seconds per instance (default: 60)")
+    bv.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default: 2)")
+    bv.add_argument("--suites", default="cartpole,acasxu", help="comma-separated suites (default: both)")
+    bv.add_argument("--methods", default="interval,symbolic", help="comma-separated methods (default: both)")
+    bv.set_defaults(func=_cmd_bench_verify)
+    bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
+    bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
+    bi.set_defaults(func=_cmd_bench_index)
+
+    v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",
+                       description="Exit codes: 0 holds, 1 violated, 3 unknown, 2 error.")
+    v.add_argument("model", help="ONNX model")
+    v.add_argument("spec", help=".vnnlib file or decision-property .toml (e.g. shield/properties/paper_discrete.toml)")
+    v.add_argument("--timeout", type=float, default=60.0, help="seconds per property (default: 60)")
+    v.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default: 2)")
+    v.add_argument("--method", choices=["interval", "symbolic"], default="symbolic", help="bound method")
+    v.add_argument("--max-depth", type=_positive_int, default=40, help="deepest bisection (default: 40)")
+    v.add_argument("--index", help="write the shield index to this file")
+    v.add_argument("--report", help="write report.md and violation plots into this folder")
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+    v.set_defaults(func=_cmd_verify)
+
     d = sub.add_parser("demo", help="run a simulated tour and write a trajectory plot")
     d.add_argument("--scenario", default="evaluation", help="scenario name or TOML path (default: evaluation)")
     d.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default: one tour of the targets)")
@@ -113,13 +164,17 @@ def _positive_int(text: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from shield.index import IndexFileError
+    from shield.network import NetworkError
+    from shield.spec import SpecError
     from sim_fmu.build import BuildError
     from sim_fmu.fmu import FmuError
     from sim_fmu.scenario import ScenarioError
 
     try:
         return args.func(args)
-    except (ScenarioError, FmuError, BuildError, ValueError, FileNotFoundError) as e:
+    except (ScenarioError, FmuError, BuildError, NetworkError, SpecError, IndexFileError, ValueError,
+            FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

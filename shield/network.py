@@ -102,6 +102,8 @@ class Network:
     sizes: dict[str, int] = field(default_factory=dict)
     sha256: str = ""
     """SHA-256 of the ONNX file the network came from."""
+    recurrent: list[tuple[str, str]] = field(default_factory=list)
+    """(state input, next-state value) pairs of recurrent cells (LSTM initial_h -> Y_h, ...)."""
 
     @property
     def input_size(self) -> int:
@@ -142,7 +144,7 @@ class Network:
         spec = Affine("__spec__", (name,), (np.asarray(c, np.float64),), -np.asarray(d, np.float64))
         sizes = dict(self.sizes)
         sizes["__spec__"] = spec.size
-        return Network(self.inputs, [*self.ops, spec], ["__spec__"], sizes, self.sha256)
+        return Network(self.inputs, [*self.ops, spec], ["__spec__"], sizes, self.sha256, self.recurrent)
 
 
 def _sigmoid(v: np.ndarray) -> np.ndarray:
@@ -172,6 +174,7 @@ class _Builder:
         self.alias: dict[str, str] = {}
         self.sizes: dict[str, int] = {}
         self.ops: list[Op] = []
+        self.recurrent: list[tuple[str, str]] = []
         self.counter = 0
 
     def var(self, name: str) -> str | None:
@@ -234,8 +237,7 @@ def load_onnx(path: str | Path) -> Network:
         if v is None:
             raise NetworkError(f"graph output {out.name} is a constant; nothing to verify")
         outputs.append(v)
-    net = Network(inputs, b.ops, outputs, b.sizes, file_sha256(path))
-    return net
+    return Network(inputs, b.ops, outputs, b.sizes, file_sha256(path), b.recurrent)
 
 
 def _convert(b: _Builder, node) -> None:
@@ -369,3 +371,4 @@ def _lstm(b: _Builder, node, ins: Sequence[str], outs: Sequence[str], attrs: dic
     h1 = b.emit(Product(outs[1] if len(outs) > 1 and outs[1] else b.fresh("lstm.h"), parts["o"], tc, hidden))
     if outs and outs[0]:
         b.alias[outs[0]] = h1  # Y = the single step's hidden state
+    b.recurrent += [(h0, h1), (c0, c1)]
