@@ -157,10 +157,11 @@ def plot_violations(path: Path, spec: Spec, res: Result) -> Path | None:
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     colours = {Label.VIOLATED: "#d62828", Label.UNKNOWN: "#f4a261"}
+    alpha = 0.8 if tree.lo[0].size <= 2 else 0.15  # projections of higher-dimensional leaves overlap
     for _, lo, hi, lab in tree.leaves():
         if lab in colours:
             ax.add_patch(Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], fc=colours[lab], ec="none",
-                                   alpha=0.15))
+                                   alpha=alpha))
     lo0, hi0 = tree.lo[0], tree.hi[0]
     ax.set_xlim(lo0[a], hi0[a] if hi0[a] > lo0[a] else lo0[a] + 1)
     ax.set_ylim(lo0[b], hi0[b] if hi0[b] > lo0[b] else lo0[b] + 1)
@@ -169,7 +170,8 @@ def plot_violations(path: Path, spec: Spec, res: Result) -> Path | None:
     for lab, col in colours.items():
         ax.add_patch(Rectangle((0, 0), 0, 0, fc=col, label=lab.name.lower()))
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"{spec.name}: violated / unknown regions, projected (darker = more leaves)", fontsize=9)
+    ax.set_title(f"{spec.name}: violated and unknown regions (white: holds), projected on the two most split "
+                 "inputs", fontsize=8)
     tmp = path.with_name(path.name + ".tmp")
     fig.savefig(tmp, format="png")
     os.replace(tmp, path)
