@@ -340,15 +340,21 @@ def _worker_decide(method: int, lo: np.ndarray, hi: np.ndarray) -> BatchResult:
 
 
 def ort_confirmer(model_path: str | Path, spec: Spec, input_names: list[tuple[str, int]]):
-    """``confirm(x)``: runs the ONNX model with onnxruntime on ``x`` and checks the unsafe set."""
-    import onnxruntime as ort
+    """``confirm(x)``: runs the ONNX model with onnxruntime on ``x`` and checks the unsafe set.
 
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    sess = ort.InferenceSession(str(model_path), opts, providers=["CPUExecutionProvider"])
-    meta = {i.name: i for i in sess.get_inputs()}
+    The session is created at the first call, so that worker processes are forked before
+    onnxruntime starts any thread."""
+    state: dict = {}
 
     def confirm(x: np.ndarray) -> bool:
+        if not state:
+            import onnxruntime as ort
+
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads = 1
+            state["sess"] = ort.InferenceSession(str(model_path), opts, providers=["CPUExecutionProvider"])
+            state["meta"] = {i.name: i for i in state["sess"].get_inputs()}
+        sess, meta = state["sess"], state["meta"]
         feeds, start = {}, 0
         for name, n in input_names:
             shape = [d if isinstance(d, int) and d > 0 else 1 for d in meta[name].shape]
