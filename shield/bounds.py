@@ -347,8 +347,10 @@ def _backward_lower(net: Network, upto: int, name: str, lam: np.ndarray, conc: d
         return np.maximum(np.abs(lo_), np.abs(hi_))[:, None, :]
 
     def add(v: str, c: np.ndarray) -> None:
-        if v in coef:
-            coef[v] = coef[v] + c
+        if v in coef:  # a value with several consumers: the sum of their coefficients rounds once more
+            total = coef[v] + c
+            np.add(err, gamma(2) * (np.abs(total) * vmax(v)).sum(axis=2), out=err)
+            coef[v] = total
         else:
             coef[v] = c
 
