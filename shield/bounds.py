@@ -78,8 +78,14 @@ def _affine_interval(op: Affine, vals: dict) -> tuple[np.ndarray, np.ndarray]:
     hi = lo.copy()
     mag = np.broadcast_to(np.abs(op.bias), lo.shape).copy()
     n = 1
-    for w, name in zip(op.weights, op.inputs, strict=True):
+    for w, name, eye in zip(op.weights, op.inputs, op.identity, strict=True):
         vlo, vhi = vals[name]
+        if eye:
+            lo += vlo
+            hi += vhi
+            mag += np.maximum(np.abs(vlo), np.abs(vhi))
+            n += 1
+            continue
         wp, wn = np.maximum(w, 0.0), np.minimum(w, 0.0)
         lo += vlo @ wp.T + vhi @ wn.T
         hi += vhi @ wp.T + vlo @ wn.T
@@ -168,8 +174,17 @@ def _affine_sym(op: Affine, syms: dict[str, Linear], box: _Box, ibp) -> Linear:
     coef_mag = np.zeros((B, op.size))  # already folded over the box
     bias_mag = np.broadcast_to(np.abs(op.bias), (B, op.size)).copy()
     fan = 1
-    for w, name in zip(op.weights, op.inputs, strict=True):
+    for w, name, eye in zip(op.weights, op.inputs, op.identity, strict=True):
         s = syms[name]
+        if eye:
+            Al += s.Al
+            Au += s.Au
+            bl += s.bl
+            bu += s.bu
+            coef_mag += box.fold(np.abs(s.Al)) + box.fold(np.abs(s.Au))
+            bias_mag += np.abs(s.bl) + np.abs(s.bu)
+            fan += 1
+            continue
         wp, wn = np.maximum(w, 0.0).T, np.minimum(w, 0.0).T  # (d_in, d_out)
         Al += s.Al @ wp + s.Au @ wn
         Au += s.Au @ wp + s.Al @ wn
@@ -363,7 +378,10 @@ def _backward_lower(net: Network, upto: int, name: str, lam: np.ndarray, conc: d
         if isinstance(op, Affine):
             bias += L @ op.bias
             err += gamma(op.size + 2) * (absL @ np.abs(op.bias))
-            for w, v in zip(op.weights, op.inputs, strict=True):
+            for w, v, eye in zip(op.weights, op.inputs, op.identity, strict=True):
+                if eye:
+                    add(v, L)  # L @ I = L exactly
+                    continue
                 c = L @ w
                 add(v, c)
                 err += gamma(op.size + 2) * ((absL @ np.abs(w)) * vmax(v)).sum(axis=2)

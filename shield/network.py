@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,11 @@ class Affine:
     @property
     def size(self) -> int:
         return self.bias.shape[0]
+
+    @cached_property
+    def identity(self) -> tuple[bool, ...]:
+        """Which weights are exact identity matrices (their products are skipped, exactly)."""
+        return tuple(w.shape[0] == w.shape[1] and np.array_equal(w, np.eye(w.shape[0])) for w in self.weights)
 
 
 @dataclass(frozen=True)
@@ -176,6 +182,12 @@ class _Builder:
         self.ops: list[Op] = []
         self.recurrent: list[tuple[str, str]] = []
         self.counter = 0
+        self.uses: dict[str, int] = {}  # how many nodes (and graph outputs) read each tensor
+        for node in graph.node:
+            for name in node.input:
+                self.uses[name] = self.uses.get(name, 0) + 1
+        for out in graph.output:
+            self.uses[out.name] = self.uses.get(out.name, 0) + 1
 
     def var(self, name: str) -> str | None:
         """The variable a tensor name refers to, or None for a constant."""
@@ -193,7 +205,19 @@ class _Builder:
         return op.output
 
     def affine(self, out: str, var: str, w: np.ndarray, b: np.ndarray) -> None:
-        self.emit(Affine(out, (var,), (np.ascontiguousarray(w, np.float64),), np.asarray(b, np.float64).ravel()))
+        w = np.ascontiguousarray(w, np.float64)
+        b = np.asarray(b, np.float64).ravel()
+        prev = self.ops[-1] if self.ops else None
+        if (isinstance(prev, Affine) and prev.output == var and self.uses.get(var, 0) == 1
+                and len(prev.inputs) == 1 and not prev.bias.any()
+                and w.shape[0] == w.shape[1] and np.array_equal(w, np.eye(w.shape[0]))):
+            # x -> W x, then + b (MatMul followed by Add): one affine map W x + b. Exact: the
+            # previous bias is zero, so the bias is b itself.
+            self.ops[-1] = Affine(out, prev.inputs, prev.weights, b)
+            self.alias[var] = out
+            self.sizes[out] = prev.size
+            return
+        self.emit(Affine(out, (var,), (w,), b))
 
 
 def _attrs(node) -> dict:
