@@ -69,6 +69,7 @@ def write_index(path: str | Path, model_sha256: str, results: list[tuple[Spec, R
             "property_sha256": hashlib.sha256(spec.text().encode()).hexdigest(),
             "clauses": [{"C": c.C.tolist(), "d": c.d.tolist()} for c in spec.clauses],
             "n_outputs": spec.n_outputs,
+            "forbidden_actions": list(spec.forbidden_actions),
             "roots": [[lo.tolist(), hi.tolist()] for lo, hi in zip(res.tree.lo, res.tree.hi, strict=True)],
             "n_nodes": len(label),
             "outcome": res.outcome.name.lower(),
@@ -94,6 +95,7 @@ class IndexTree:
     property: str
     clauses: list[dict]
     n_outputs: int
+    forbidden_actions: tuple[int, ...]
     roots: list[tuple[list[float], list[float]]]
     outcome: str
     violation_lower: float
@@ -223,7 +225,7 @@ def load_index(path: str | Path, model_sha256: str | None = None) -> ShieldIndex
             nbytes = n * size
             parts.append(view[offset:offset + nbytes].cast(fmt))
             offset += nbytes + (-nbytes % 8)
-        trees.append(IndexTree(t["property"], t["clauses"], t["n_outputs"],
+        trees.append(IndexTree(t["property"], t["clauses"], t["n_outputs"], tuple(t.get("forbidden_actions", ())),
                                [(lo, hi) for lo, hi in t["roots"]], t["outcome"], t["violation_lower"],
                                t["violation_upper"], *parts))
     if offset != len(body):

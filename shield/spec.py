@@ -46,6 +46,8 @@ class Spec:
     clauses: tuple[Clause, ...]
     """Unsafe output condition: any clause satisfied means a counterexample."""
     n_outputs: int
+    forbidden_actions: tuple[int, ...] = ()
+    """For argmax decision properties: the actions the property forbids (else empty)."""
 
     def stacked(self) -> tuple[np.ndarray, np.ndarray, list[slice]]:
         """All constraints as one (K, m) matrix and (K,) vector, with each clause's rows."""
@@ -251,13 +253,15 @@ def load_decision_properties(path: str | Path) -> list[Spec]:
         lo, hi = np.asarray(p.get("lower", []), float), np.asarray(p.get("upper", []), float)
         if lo.shape != hi.shape or lo.ndim != 1 or not lo.size or (lo > hi).any():
             raise SpecError(f"{where}: 'lower' and 'upper' must be equal-length lists with lower <= upper")
+        forbidden: tuple[int, ...] = ()
         if "forbidden_actions" in p:
-            clauses = argmax_clauses([int(a) for a in p["forbidden_actions"]], n_out)
+            forbidden = tuple(int(a) for a in p["forbidden_actions"])
+            clauses = argmax_clauses(list(forbidden), n_out)
         elif "violation" in p:
             clauses = tuple(_violation_clause(v, n_out, where) for v in p["violation"])
         else:
             raise SpecError(f"{where}: give 'forbidden_actions' or 'violation'")
-        specs.append(Spec(str(p.get("name", f"property{i}")), ((lo, hi),), clauses, n_out))
+        specs.append(Spec(str(p.get("name", f"property{i}")), ((lo, hi),), clauses, n_out, forbidden))
     return specs
 
 

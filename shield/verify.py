@@ -105,7 +105,8 @@ def extend_with_state_invariant(net: Network, spec: Spec) -> tuple[Spec, str | N
         slo, shi, note = state_invariant(net, lo, hi)
         boxes.append((np.concatenate([lo, slo]), np.concatenate([hi, shi])))
         notes.append(note)
-    return Spec(spec.name, tuple(boxes), spec.clauses, spec.n_outputs), f"{spec.name}: {notes[0]}"
+    return (Spec(spec.name, tuple(boxes), spec.clauses, spec.n_outputs, spec.forbidden_actions),
+            f"{spec.name}: {notes[0]}")
 
 
 def write_report(folder: Path, cfg: VerifyConfig, net: Network, results: list[tuple[Spec, Result]],

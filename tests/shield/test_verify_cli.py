@@ -43,6 +43,7 @@ def test_decision_properties_write_an_index_and_a_report(tmp_path):
         assert 0.0 <= p["violation_lower"] <= p["violation_upper"] <= 1.0
     idx = load_index(tmp_path / "p.shield", load_onnx(model).sha256)
     assert [t.property for t in idx.trees] == ["theta0", "theta1", "theta2"]
+    assert [t.forbidden_actions for t in idx.trees] == [(4, 5, 6), (0, 1, 2), (0, 1, 5, 6)]
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "| theta0 |" in report and "SHA-256" in report
 
