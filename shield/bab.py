@@ -297,33 +297,11 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
 
 
 def _node_centre(tree: Tree, node: int) -> np.ndarray:
-    """Centre of a node's box, by descending from its root."""
-    for root in range(tree.n_roots):
-        lo, hi = tree.lo[root].copy(), tree.hi[root].copy()
-        path = _path(tree, root, node)
-        if path is None:
-            continue
-        for parent, went_left in path:
-            d, v = tree.dim[parent], tree.value[parent]
-            if went_left:
-                hi[d] = v
-            else:
-                lo[d] = v
-        return 0.5 * (lo + hi)
-    raise ValueError(f"node {node} is not in the tree")
-
-
-def _path(tree: Tree, root: int, node: int) -> list[tuple[int, bool]] | None:
-    stack = [(root, [])]
-    while stack:
-        cur, path = stack.pop()
-        if cur == node:
-            return path
-        left = tree.left[cur]
-        if left >= 0:
-            stack.append((left, [*path, (cur, True)]))
-            stack.append((left + 1, [*path, (cur, False)]))
-    return None
+    """Centre of a leaf's box."""
+    for k, lo, hi, _ in tree.leaves():
+        if k == node:
+            return 0.5 * (lo + hi)
+    raise ValueError(f"node {node} is not a leaf of the tree")
 
 
 # ------------------------------------------------------------------ workers
