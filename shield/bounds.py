@@ -1,7 +1,9 @@
 """Sound output bounds of a :class:`~shield.network.Network` over batches of input boxes.
 
-Two methods, one contract: ``propagate(net, lo, hi) -> (lo_out, hi_out)`` for boxes
-``lo, hi`` of shape (B, n) and the network's first output.
+One contract for every method: ``propagate(net, lo, hi) -> (lo_out, hi_out)`` for boxes
+``lo, hi`` of shape (B, n) and the network's first output (:func:`interval_bounds`,
+:func:`symbolic_bounds`, :func:`backsub_bounds`; the verifier's ``symbolic`` method is the
+last one).
 
 - :func:`interval_bounds` - interval arithmetic (Moore): each value is an interval.
 - :func:`symbolic_bounds` - symbolic linear relaxation (Neurify / DeepPoly style, forward):
@@ -323,7 +325,6 @@ def symbolic_bounds(net: Network, lo: np.ndarray, hi: np.ndarray) -> tuple[np.nd
     return s.l, s.u
 
 
-METHODS = {"interval": interval_bounds, "symbolic": symbolic_bounds}
 
 
 # ------------------------------------------------------------- back-substitution
@@ -472,6 +473,3 @@ def backsub_values(net: Network, lo: np.ndarray, hi: np.ndarray, refine_max: int
 def backsub_bounds(net: Network, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Back-substitution bounds of the first output, (B, m) each."""
     return backsub_values(net, lo, hi)[net.outputs[0]]
-
-
-METHODS["backsub"] = backsub_bounds

@@ -322,17 +322,3 @@ class BatchFmu:
         if self._fmu is None:
             raise RuntimeError("the FMU is closed; open a new BatchFmu")
         return self._fmu
-
-    def get_real(self, names: Sequence[str]) -> np.ndarray:
-        """Reads any Real variables by name (slow path, for inspection and tests)."""
-        fmu = self._require_open()
-        vrs = self.layout.vr_of()
-        try:
-            refs = [vrs[n] for n in names]
-        except KeyError as e:
-            raise ValueError(f"unknown variable {e.args[0]!r}") from None
-        try:
-            return np.array(fmu.getReal(refs))
-        except FMICallException as e:
-            self._check("fmi2GetReal", e.status)
-            raise

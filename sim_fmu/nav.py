@@ -127,14 +127,12 @@ class NavTask:
         self.fmu.step()
         self.refresh_observation()
 
-    def refresh_observation(self, boats: list[int] | None = None) -> None:
-        d, b = target_geometry(self._north, self._east, self._heading, self.targets[:, 0], self.targets[:, 1],
+    def refresh_observation(self) -> None:
+        """Recomputes every boat's observation and distance from the current FMU outputs."""
+        d, b = target_geometry(self._north, self._east, self._heading, self._target_n, self._target_e,
                                out=(self._dist, self._bear))
         build_observation(self._lidar, self._range, d, b, self._dmax, out=self.obs)
-        if boats is None:
-            self.prev_distance[:] = d
-        else:
-            self.prev_distance[boats] = d[boats]
+        self.prev_distance[:] = d
 
     # ------------------------------------------------------------------- step
     def step(self, action: np.ndarray, resetting: np.ndarray | None = None) -> StepResult:

@@ -501,7 +501,8 @@ static void rk4(const AqHull *h, double *x, const double *nc, const double *tw, 
 
 /* -------------------------------------------------------------------- geometry */
 
-double aq_ray_circle(double pn, double pe, double dn, double de, double cn, double ce, double r) {
+/* Distance along a unit ray to a circle (0 inside, INFINITY if missed). */
+static double aq_ray_circle(double pn, double pe, double dn, double de, double cn, double ce, double r) {
     const double fn = pn - cn, fe = pe - ce;
     const double c = fn * fn + fe * fe - r * r;
     if (c <= 0.0) return 0.0; /* sensor inside the obstacle */
@@ -511,7 +512,8 @@ double aq_ray_circle(double pn, double pe, double dn, double de, double cn, doub
     return -bq - sqrt(disc);
 }
 
-double aq_ray_box(double pn, double pe, double dn, double de, const AqBox *b) {
+/* Distance along a unit ray to a rotated box (0 inside, INFINITY if missed). */
+static double aq_ray_box(double pn, double pe, double dn, double de, const AqBox *b) {
     /* Slab test in the box frame (axis along the box's angle). */
     const double rn = pn - b->n, re = pe - b->e;
     const double px = rn * b->cphi + re * b->sphi, py = -rn * b->sphi + re * b->cphi;

@@ -101,8 +101,4 @@ void aq_reset_all(AqModel *m, double t);
 /* Advances every boat from communication point t by h (> 0). Returns 0 or -1 with msg. */
 int aq_do_step(AqModel *m, double t, double h, AqMessage *msg);
 
-/* Geometry helpers, exposed for tests of the analytic intersections. */
-double aq_ray_circle(double pn, double pe, double dn, double de, double cn, double ce, double r);
-double aq_ray_box(double pn, double pe, double dn, double de, const AqBox *b);
-
 #endif
