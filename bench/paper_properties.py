@@ -174,11 +174,12 @@ def main(argv: list[str] | None = None) -> int:
         results, _, _ = run_verify(cfg)
         print(f"\n{kind} network ({model}):")
         print(f"{'property':<10}{'result':>9}{'violation (proven)':>20}{'violation (upper)':>19}{'unknown':>9}"
-              f"{'seconds':>9}")
+              f"{'seconds':>9}   sampled estimate (95 % CI)")
         for spec, res in results:
+            e = res.estimate
             print(f"{spec.name:<10}{res.outcome.name.lower():>9}{100 * res.violation_lower:>19.2f}%"
                   f"{100 * res.violation_upper:>18.2f}%{100 * (res.violation_upper - res.violation_lower):>8.2f}%"
-                  f"{res.seconds:>9.0f}")
+                  f"{res.seconds:>9.0f}   {100 * e.value:.4f}% ({100 * e.ci_low:.4f} .. {100 * e.ci_high:.4f})")
     return 0
 
 

@@ -18,12 +18,16 @@ from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from shield.bounds import backsub_values, interval_bounds
 from shield.network import Network
 from shield.spec import Spec
+
+if TYPE_CHECKING:
+    from shield.estimate import Estimate
 
 
 class Label(IntEnum):
@@ -197,6 +201,8 @@ class Result:
     method: str
     tree: Tree
     timed_out: bool
+    estimate: Estimate | None = None
+    """Sampled violation inside the unknown leaves (:mod:`shield.estimate`), when asked for."""
 
 
 def _volume(lo: np.ndarray, hi: np.ndarray) -> float:

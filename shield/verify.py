@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from shield.bab import Label, Method, Outcome, Result, ort_confirmer, verify
+from shield.estimate import estimate_violation
 from shield.index import write_index
 from shield.network import Network, load_onnx
 from shield.spec import Spec, load_spec
@@ -43,12 +44,16 @@ class VerifyConfig:
     metric: bool | None = None
     """Explore the whole box for the violation metric instead of stopping at the first
     counterexample; None = yes for decision properties, no for VNN-LIB."""
+    samples: int = 20000
+    """Points sampled in the unknown leaves for the violation estimate (0: none); only
+    with the metric."""
 
 
 def result_json(res: Result) -> dict:
     return {"property": res.spec, "result": res.outcome.name.lower(), "violation_lower": res.violation_lower,
             "violation_upper": res.violation_upper, "counterexample": res.counterexample, "boxes": res.boxes,
-            "seconds": round(res.seconds, 3), "method": res.method, "timed_out": res.timed_out}
+            "seconds": round(res.seconds, 3), "method": res.method, "timed_out": res.timed_out,
+            "violation_estimate": None if res.estimate is None else res.estimate.as_json()}
 
 
 def run_verify(cfg: VerifyConfig, progress: bool = False) -> tuple[list[tuple[Spec, Result]], Network, list[str]]:
@@ -84,6 +89,8 @@ def run_verify(cfg: VerifyConfig, progress: bool = False) -> tuple[list[tuple[Sp
                      progress=tick)
         if bar is not None:
             bar.close()
+        if metric and cfg.samples > 0:
+            res.estimate = estimate_violation(net, spec, res, cfg.samples)
         results.append((spec, res))
     if cfg.index is not None:
         write_index(cfg.index, net.sha256, results)
@@ -118,15 +125,17 @@ def write_report(folder: Path, cfg: VerifyConfig, net: Network, results: list[tu
              f"- method: {cfg.method.name.lower()}, budget {cfg.timeout_s:g} s per property, "
              f"max depth {cfg.max_depth}, {cfg.workers} worker(s)", "",
              "| property | result | violation (proven) | violation (upper bound) | unknown share | "
-             "boxes holds / violated / unknown | seconds |",
-             "|---|---|---:|---:|---:|---|---:|"]
+             "sampled estimate (95 % CI) | boxes holds / violated / unknown | seconds |",
+             "|---|---|---:|---:|---:|---:|---|---:|"]
     for spec, res in results:
         b = res.boxes
         lines.append(f"| {spec.name} | {res.outcome.name.lower()} | {100 * res.violation_lower:.2f} % | "
                      f"{100 * res.violation_upper:.2f} % | {100 * (res.violation_upper - res.violation_lower):.2f} % | "
-                     f"{b['holds']} / {b['violated']} / {b['unknown']} | {res.seconds:.1f} |")
+                     f"{_estimate_text(res)} | {b['holds']} / {b['violated']} / {b['unknown']} | {res.seconds:.1f} |")
     lines += ["", "The violation is the share of the input box's volume (over its non-degenerate inputs) that is "
-              "proven to violate the property (lower bound) or not proven safe (upper bound, the paper's metric)."]
+              "proven to violate the property (lower bound) or not proven safe (upper bound, the paper's metric). "
+              "The sampled estimate adds the violating share of points drawn uniformly in the unknown leaves "
+              "(exact Clopper-Pearson interval): a statistical figure beside the proof, not a proof."]
     if notes:
         lines += ["", "## Recurrent state", "", *[f"- {n}" for n in notes]]
     pngs = []
@@ -142,9 +151,17 @@ def write_report(folder: Path, cfg: VerifyConfig, net: Network, results: list[tu
     return folder / "report.md"
 
 
+def _estimate_text(res: Result) -> str:
+    e = res.estimate
+    if e is None:
+        return "-"
+    return f"{100 * e.value:.3f} % ({100 * e.ci_low:.3f} .. {100 * e.ci_high:.3f}, n = {e.samples})"
+
+
 def plot_violations(path: Path, spec: Spec, res: Result) -> Path | None:
     """Violated and unknown leaves projected on the two inputs split most often."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import PolyCollection
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
@@ -159,10 +176,13 @@ def plot_violations(path: Path, spec: Spec, res: Result) -> Path | None:
     ax = fig.add_subplot()
     colours = {Label.VIOLATED: "#d62828", Label.UNKNOWN: "#f4a261"}
     alpha = 0.8 if tree.lo[0].size <= 2 else 0.15  # projections of higher-dimensional leaves overlap
+    quads: dict[Label, list] = {lab: [] for lab in colours}
     for _, lo, hi, lab in tree.leaves():
         if lab in colours:
-            ax.add_patch(Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], fc=colours[lab], ec="none",
-                                   alpha=alpha))
+            quads[lab].append(((lo[a], lo[b]), (hi[a], lo[b]), (hi[a], hi[b]), (lo[a], hi[b])))
+    for lab, polys in quads.items():  # one collection per label: fast with 10^5 leaves
+        if polys:
+            ax.add_collection(PolyCollection(polys, facecolors=colours[lab], edgecolors="none", alpha=alpha))
     lo0, hi0 = tree.lo[0], tree.hi[0]
     ax.set_xlim(lo0[a], hi0[a] if hi0[a] > lo0[a] else lo0[a] + 1)
     ax.set_ylim(lo0[b], hi0[b] if hi0[b] > lo0[b] else lo0[b] + 1)
@@ -203,6 +223,8 @@ def main_verify(cfg: VerifyConfig, as_json: bool) -> int:
         for spec, res in results:
             print(f"{spec.name}: {res.outcome.name.lower()}  violation {100 * res.violation_lower:.2f} % .. "
                   f"{100 * res.violation_upper:.2f} %  boxes {res.boxes}  {res.seconds:.1f} s")
+            if res.estimate is not None and res.estimate.samples:
+                print(f"  sampled estimate {_estimate_text(res)}")
             if res.counterexample is not None:
                 print(f"  counterexample: {np.array2string(np.array(res.counterexample), precision=6)}")
         for n in notes:

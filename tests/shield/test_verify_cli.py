@@ -41,6 +41,8 @@ def test_decision_properties_write_an_index_and_a_report(tmp_path):
     assert [p["property"] for p in obj["properties"]] == ["theta0", "theta1", "theta2"]
     for p in obj["properties"]:
         assert 0.0 <= p["violation_lower"] <= p["violation_upper"] <= 1.0
+        est = p["violation_estimate"]
+        assert p["violation_lower"] <= est["ci"][0] <= est["value"] <= est["ci"][1] <= p["violation_upper"]
     idx = load_index(tmp_path / "p.shield", load_onnx(model).sha256)
     assert [t.property for t in idx.trees] == ["theta0", "theta1", "theta2"]
     assert [t.forbidden_actions for t in idx.trees] == [(4, 5, 6), (0, 1, 2), (0, 1, 5, 6)]
