@@ -1,7 +1,7 @@
 """``aquashield``: one command line for the toolchain.
 
-Subcommands so far: ``fmu build``, ``fmu info``, ``verify``, ``bench sim|verify|index``,
-``demo``. Later issues add ``train``, ``sitl`` and ``run``.
+Subcommands so far: ``fmu build``, ``fmu info``, ``train``, ``verify``,
+``bench sim|verify|index``, ``demo``. Later issues add ``sitl`` and ``run``.
 """
 
 from __future__ import annotations
@@ -65,10 +65,35 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
     cfg = VerifyConfig(Path(args.model), Path(args.spec), args.timeout, args.workers, Method[args.method.upper()],
                        args.max_depth, Path(args.index) if args.index else None,
-                       Path(args.report) if args.report else None)
+                       Path(args.report) if args.report else None, samples=args.samples)
     if cfg.timeout_s <= 0:
         raise ValueError(f"--timeout {cfg.timeout_s} must be positive (seconds per property)")
     return main_verify(cfg, args.json)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from training.nets import Arch
+    from training.population import PopulationConfig
+    from training.train import Algo, TrainConfig, train
+
+    cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(args.arch), args.seed, args.episodes, args.num_envs,
+                      args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
+                      args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
+                      population=PopulationConfig(every=args.population_every, workers=args.workers))
+    if cfg.verify_timeout_s <= 0:
+        raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
+    s = train(cfg)
+    rate = f"{100 * s['final_success_rate']:.1f} %"
+    to95 = (f"{s['episodes_to_95']} episodes, {s['wall_to_95_s']:.0f} s" if s["episodes_to_95"] is not None
+            else "not reached")
+    print(f"{cfg.algo.value} ({cfg.arch.value}, seed {cfg.seed}): success rate {rate} over the last 100 episodes; "
+          f"95 %: {to95}; population phase {100 * s['population_share']:.1f} % of {s['wall_s']:.0f} s")
+    for v in s.get("verification", []):
+        est = "" if v["violation_estimate"] is None else f", sampled {100 * v['violation_estimate']:.3f} %"
+        print(f"  {v['property']}: {v['result']}, violation {100 * v['violation_lower']:.2f} % .. "
+              f"{100 * v['violation_upper']:.2f} %{est}")
+    print(f"wrote {cfg.out}/policy.onnx" + (f", {cfg.out}/policy.shield" if cfg.verify else ""))
+    return 0
 
 
 def _cmd_bench_verify(args: argparse.Namespace) -> int:
@@ -129,6 +154,31 @@ def build_parser() -> argparse.ArgumentParser:
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)
 
+    t = sub.add_parser("train", help="train a policy; write ONNX, checkpoints, metrics and the shield index",
+                       description="Epoch = episode; success rate = share of the last 100 episodes that reached "
+                                   "the target. Ctrl-C and --resume continue from the last checkpoint.")
+    t.add_argument("--algo", required=True, choices=["rainbow", "ppo", "grainbow", "gppo", "per", "peppo"],
+                   help="rainbow/ppo, their GDRL variants grainbow/gppo, or the population-enhanced per/peppo")
+    t.add_argument("--arch", choices=["lstm", "mlp"], default="lstm",
+                   help="lstm: 64 ReLU, LSTM 32, 64 ReLU (the paper); mlp: 2 x 64 ReLU (default: lstm)")
+    t.add_argument("--seed", type=_non_negative_int, default=0, help="seed of weights and targets (default: 0)")
+    t.add_argument("--episodes", type=_positive_int, default=2000, help="episode budget (default: 2000)")
+    t.add_argument("--out", required=True, help="output folder")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--num-envs", type=_positive_int, default=8, help="boats simulated together (default: 8)")
+    t.add_argument("--scenario", default="training", help="training scenario name or TOML (default: training)")
+    t.add_argument("--checkpoint-every", type=_positive_int, default=100, help="episodes between checkpoints "
+                   "(default: 100)")
+    t.add_argument("--best-k", type=_positive_int, default=5, help="best policies kept (default: 5)")
+    t.add_argument("--population-every", type=_positive_int, default=50,
+                   help="episodes between population phases, G (default: 50)")
+    t.add_argument("--workers", type=_positive_int, default=2, help="evaluation and verifier processes (default: 2)")
+    t.add_argument("--no-verify", action="store_true", help="skip the shield index and report")
+    t.add_argument("--verify-timeout", type=float, default=30.0, help="verification seconds per property "
+                   "(default: 30)")
+    t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
+    t.set_defaults(func=_cmd_train)
+
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",
                        description="Exit codes: 0 holds, 1 violated, 3 unknown, 2 error.")
     v.add_argument("model", help="ONNX model")
@@ -137,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default: 2)")
     v.add_argument("--method", choices=["interval", "symbolic"], default="symbolic", help="bound method")
     v.add_argument("--max-depth", type=_positive_int, default=40, help="deepest bisection (default: 40)")
+    v.add_argument("--samples", type=_non_negative_int, default=20000,
+                   help="points sampled in the unknown volume for the violation estimate, decision properties "
+                        "only (default: 20000; 0: none)")
     v.add_argument("--index", help="write the shield index to this file")
     v.add_argument("--report", help="write report.md and violation plots into this folder")
     v.add_argument("--json", action="store_true", help="print one JSON object")
@@ -152,14 +205,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _positive_int(text: str) -> int:
+def _int_at_least(text: str, least: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    if value < least:
+        raise argparse.ArgumentTypeError(f"{value} must be at least {least}")
     return value
+
+
+def _positive_int(text: str) -> int:
+    return _int_at_least(text, 1)
+
+
+def _non_negative_int(text: str) -> int:
+    return _int_at_least(text, 0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,11 +231,12 @@ def main(argv: list[str] | None = None) -> int:
     from sim_fmu.build import BuildError
     from sim_fmu.fmu import FmuError
     from sim_fmu.scenario import ScenarioError
+    from training.errors import ExportError, TrainError
 
     try:
         return args.func(args)
-    except (ScenarioError, FmuError, BuildError, NetworkError, SpecError, IndexFileError, ValueError,
-            FileNotFoundError) as e:
+    except (ScenarioError, FmuError, BuildError, NetworkError, SpecError, IndexFileError, TrainError, ExportError,
+            ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -77,6 +77,34 @@ class NavTask:
     def close(self) -> None:
         self.fmu.close()
 
+    # ------------------------------------------------------------- checkpoints
+    _STATE_ARRAYS = ("targets", "_dist", "_bear", "_reward", "_collided", "_reached", "_terminated", "_truncated",
+                     "_outcome", "obs", "prev_distance", "episode_steps", "_start_index", "_target_index",
+                     "last_success")
+
+    def get_state(self) -> dict:
+        """Everything needed to continue exactly: the FMU's serialised state and the task's
+        per-boat arrays. Take it between steps (no resets pending)."""
+        snap = self.fmu.save_state()
+        try:
+            fmu = {"data": snap.data, "steps": snap.steps, "episode": list(snap.episode)}
+        finally:
+            self.fmu.free_state(snap)
+        return {"fmu": fmu, **{k: getattr(self, k).copy() for k in self._STATE_ARRAYS}}
+
+    def set_state(self, state: dict) -> None:
+        """Restores :meth:`get_state` (same scenario, boat count and FMU build)."""
+        from sim_fmu.fmu import FmuSnapshot
+
+        for k in self._STATE_ARRAYS:
+            dst, src = getattr(self, k), np.asarray(state[k])
+            if src.shape != dst.shape:
+                raise ValueError(f"checkpoint field {k} has shape {src.shape}, this task {dst.shape} "
+                                 "(another boat count?)")
+            dst[...] = src  # in place: other arrays are views of these
+        f = state["fmu"]
+        self.fmu.restore_state(FmuSnapshot(None, int(f["steps"]), list(f["episode"]), f["data"]))
+
     # ------------------------------------------------------------------ resets
     def _start_pose(self, k: int, rng: np.random.Generator) -> tuple[float, float, float]:
         st = self.scenario.start

@@ -89,5 +89,24 @@ class AquaticNavVectorEnv(VectorEnv):
                 "_collision": self._all, "distance_m": r.distance_m.copy(), "_distance_m": self._all}
         return r.obs.copy(), r.reward.copy(), r.terminated.copy(), r.truncated.copy(), info
 
+    def get_state(self) -> dict:
+        """A picklable snapshot of every sub-environment (simulation, task, random
+        streams, pending autoresets) for exact checkpoint and resume."""
+        if not self._started:
+            raise RuntimeError("call reset() before get_state()")
+        return {"task": self._task.get_state(), "rngs": [r.bit_generator.state for r in self._rngs],
+                "autoreset": self._autoreset.copy(), "num_envs": self.num_envs, "scenario": self.scenario.name}
+
+    def set_state(self, state: dict) -> None:
+        """Continues from :meth:`get_state` of an env with the same scenario and size."""
+        if state["num_envs"] != self.num_envs or state["scenario"] != self.scenario.name:
+            raise ValueError(f"checkpoint holds {state['num_envs']} sub-environments of scenario "
+                             f"{state['scenario']!r}; this env has {self.num_envs} of {self.scenario.name!r}")
+        self._task.set_state(state["task"])
+        for r, st in zip(self._rngs, state["rngs"], strict=True):
+            r.bit_generator.state = st
+        self._autoreset[:] = state["autoreset"]
+        self._started = True
+
     def close_extras(self, **kwargs: Any) -> None:
         self._task.close()

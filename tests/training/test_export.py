@@ -1,0 +1,59 @@
+"""The exported ONNX policies: contract, metadata, equality with torch, readable by the verifier."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from shield.network import load_onnx
+from training.export import check_export, export_policy, policy_metadata
+from training.nets import Arch, PolicyNet, QNet
+
+
+@pytest.mark.parametrize("arch", list(Arch))
+@pytest.mark.parametrize("cls", [QNet, PolicyNet])
+def test_export_follows_the_contract_and_equals_torch(tmp_path, arch, cls):
+    torch.manual_seed(3)
+    net = cls(arch)
+    rng = np.random.default_rng(0)
+    norm = (rng.random(17), 0.5 + rng.random(17)) if cls is PolicyNet else None
+    path = export_policy(net, tmp_path / "p.onnx", policy_metadata(net, "algo", 11, "c0ffee"), norm)
+    assert check_export(net, path, norm) < 1e-5
+    model = onnx.load(str(path))
+    names_in = [i.name for i in model.graph.input]
+    names_out = [o.name for o in model.graph.output]
+    head = "q" if cls is QNet else "motors"
+    if arch is Arch.LSTM:
+        assert names_in == ["obs", "h_in", "c_in"] and names_out == [head, "h_out", "c_out"]
+    else:
+        assert names_in == ["obs"] and names_out == [head]
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["aquashield.architecture"] == arch.value and meta["aquashield.seed"] == "11"
+    assert meta["aquashield.commit"] == "c0ffee" and meta["aquashield.algorithm"] == "algo"
+    assert json.loads(meta["aquashield.observation"])["size"] == 17
+    assert json.loads(meta["aquashield.action"])["output"] == head
+    # A batch of any size runs, and the verifier's float64 reading of the file agrees.
+    sess = ort.InferenceSession(str(path))
+    feeds = {"obs": rng.random((5, 17)).astype(np.float32)}
+    if arch is Arch.LSTM:
+        feeds |= {"h_in": np.zeros((5, 32), np.float32), "c_in": np.zeros((5, 32), np.float32)}
+    y = sess.run(None, feeds)[0]
+    ir = load_onnx(path)
+    x = np.concatenate([feeds[n] for n, _ in ir.inputs], axis=1).astype(np.float64)
+    assert np.allclose(ir.evaluate(x), y, atol=1e-5)
+
+
+def test_a_wrong_export_is_caught(tmp_path):
+    net = QNet(Arch.MLP)
+    path = export_policy(net, tmp_path / "p.onnx", policy_metadata(net, "a", 0, "x"))
+    with torch.no_grad():
+        net.value.bias += 1.0
+    from training.errors import ExportError
+
+    with pytest.raises(ExportError, match="differ by"):
+        check_export(net, path)

@@ -1,0 +1,140 @@
+"""End-to-end training runs: exact resume after a kill, the population phase, learning."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+
+from shield.index import load_index
+from shield.network import load_onnx
+from sim_fmu.vector_env import AquaticNavVectorEnv
+from training.errors import TrainError
+from training.nets import Arch
+from training.population import PopulationConfig
+from training.ppo import PPOConfig
+from training.rainbow import RainbowConfig
+from training.train import Algo, TrainConfig, train
+
+SMALL_RAINBOW = RainbowConfig(buffer=2000, learning_starts=200, batch=32)
+SMALL_PPO = PPOConfig(rollout=32, minibatch=64, epochs=2)
+
+
+def _cfg(algo: Algo, out: Path, arch: Arch = Arch.MLP, episodes: int = 24, **kw) -> TrainConfig:
+    return TrainConfig(algo, out, arch, seed=5, episodes=episodes, num_envs=4, checkpoint_every=8, best_k=2,
+                       verify=False, progress=False, rainbow=SMALL_RAINBOW, ppo=SMALL_PPO, **kw)
+
+
+def _rows(path: Path) -> list[list[str]]:
+    with open(path, newline="") as f:
+        return [r[:-1] for r in csv.reader(f)]  # the last column is wall-clock
+
+
+_CHILD = """
+import sys
+from pathlib import Path
+from training.nets import Arch
+from training.train import Algo, TrainConfig, train
+from tests.training.test_train import _cfg
+train(_cfg(Algo(sys.argv[1]), Path(sys.argv[2]), Arch(sys.argv[3]), episodes=int(sys.argv[4])))
+"""
+
+
+def _kill_after_checkpoint(algo: Algo, out: Path, arch: Arch, episodes: int) -> None:
+    """Runs training in a child process and SIGKILLs it once a checkpoint beyond the first exists."""
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, algo.value, str(out), arch.value, str(episodes)],
+                            cwd=Path(__file__).resolve().parents[2])
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            m = out / "metrics.csv"
+            if (out / "checkpoint.pt").exists() and m.exists() and len(_rows(m)) > 12:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "training ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+
+
+@pytest.mark.parametrize(("algo", "arch"), [(Algo.RAINBOW, Arch.MLP), (Algo.PPO, Arch.LSTM)])
+def test_resume_after_a_kill_continues_exactly(tmp_path, algo, arch):
+    whole = train(_cfg(algo, tmp_path / "whole", arch))
+    _kill_after_checkpoint(algo, tmp_path / "cut", arch, 24)
+    resumed = train(replace(_cfg(algo, tmp_path / "cut", arch), resume=True))
+    assert _rows(tmp_path / "whole" / "metrics.csv") == _rows(tmp_path / "cut" / "metrics.csv")
+    assert whole["steps"] == resumed["steps"]
+    a = onnx.load(str(tmp_path / "whole" / "final.onnx")).graph.initializer
+    b = onnx.load(str(tmp_path / "cut" / "final.onnx")).graph.initializer
+    assert len(a) == len(b)
+    arrays = onnx.numpy_helper.to_array
+    assert all(np.array_equal(arrays(x), arrays(y)) for x, y in zip(a, b, strict=True))
+
+
+def test_a_used_folder_and_a_foreign_checkpoint_are_refused(tmp_path):
+    train(_cfg(Algo.RAINBOW, tmp_path / "run", episodes=8))
+    with pytest.raises(TrainError, match="pass --resume"):
+        train(_cfg(Algo.RAINBOW, tmp_path / "run", episodes=8))
+    with pytest.raises(TrainError, match="other settings"):
+        train(replace(_cfg(Algo.RAINBOW, tmp_path / "run", episodes=8), seed=6, resume=True))
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(TrainError, match="damaged"):
+        train(replace(_cfg(Algo.RAINBOW, tmp_path / "run", episodes=8), resume=True))
+
+
+@pytest.mark.parametrize("algo", [Algo.PER, Algo.GPPO])
+def test_population_phases_run_in_workers_and_are_logged(tmp_path, algo):
+    pop = PopulationConfig(every=8, children=3, workers=2)
+    s = train(_cfg(algo, tmp_path / "run", episodes=16, population=pop))
+    with open(tmp_path / "run" / "population.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["episode"]) for r in rows] == [8, 16] or next(int(r["episode"]) for r in rows) >= 8
+    for r in rows:
+        fit = [int(r["agent_fitness"]), *map(int, r["children_fitness"].split())]
+        assert len(fit) == 4 and all(0 <= f <= 12 for f in fit)
+        assert r["winner"] == "" or fit[1 + int(r["winner"])] > fit[0]
+    assert 0.0 < s["population_share"] < 1.0
+
+
+def _random_success_rate(episodes: int = 200) -> float:
+    env = AquaticNavVectorEnv(8, "training")
+    rng = np.random.default_rng(0)
+    done = succ = 0
+    try:
+        env.reset(seed=5)
+        ignore = np.zeros(8, bool)
+        while done < episodes:
+            _, _, term, trunc, info = env.step(rng.integers(0, 7, 8))
+            ended = (term | trunc) & ~ignore
+            done += int(ended.sum())
+            succ += int((info["is_success"] & ended).sum())
+            ignore = term | trunc
+    finally:
+        env.close()
+    return succ / done
+
+
+@pytest.mark.slow
+def test_short_rainbow_run_learns_and_ships_a_verified_policy(tmp_path):
+    cfg = TrainConfig(Algo.RAINBOW, tmp_path / "run", Arch.MLP, seed=0, episodes=700, verify_timeout_s=4,
+                      progress=False)
+    s = train(cfg)
+    random_rate = _random_success_rate()
+    assert s["final_success_rate"] > max(0.2, 5 * random_rate), (s["final_success_rate"], random_rate)
+    out = tmp_path / "run"
+    onnx.checker.check_model(onnx.load(str(out / "policy.onnx")), full_check=True)
+    idx = load_index(out / "policy.shield", load_onnx(out / "policy.onnx").sha256)
+    assert [t.property for t in idx.trees] == ["theta0", "theta1", "theta2"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert [v["property"] for v in summary["verification"]] == ["theta0", "theta1", "theta2"]
+    assert (out / "report" / "report.md").exists() and len(list((out / "best").glob("*.onnx"))) == 5

@@ -1,0 +1,208 @@
+"""Rainbow for the 7 steering actions (Hessel et al., 2018), the parts that serve this task.
+
+Double Q-learning targets, a dueling head, n-step returns and proportional prioritized
+replay (buffer 50,000 as in the paper). Exploration is epsilon-greedy, decayed by 0.995
+per finished episode down to 0.02 (the paper's schedule: the population's mutations
+already add parameter noise, so noisy nets are left out). The distributional (C51) head
+is not implemented; see the training notes in docs/training.md.
+
+Recurrent policies store the LSTM state before and after each transition in the replay
+("stored state", as R2D2 calls it, without burn-in): the Q function is learned as a
+function of (observation, state), which is what the policy sees at run time.
+
+The agent steps a vector of environments: :meth:`Rainbow.act` takes the batch of
+observations, :meth:`Rainbow.observe` the batch of results, with a mask of the
+environments whose step was an autoreset (ignored, Gymnasium NEXT_STEP semantics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional
+
+from training.nets import LSTM_SIZE, N_ACTIONS, Arch, QNet
+from training.replay import NStep, PrioritizedReplay, Transition
+
+
+@dataclass(frozen=True)
+class RainbowConfig:
+    gamma: float = 0.99
+    """Discount per control step (0.1 s)."""
+    n_step: int = 3
+    """Steps summed into one return before bootstrapping."""
+    buffer: int = 50_000
+    """Replay capacity (the paper's 50,000)."""
+    batch: int = 64
+    """Minibatch size per gradient step."""
+    lr: float = 5e-4
+    """Adam learning rate."""
+    learning_starts: int = 1000
+    """Transitions in the buffer before the first gradient step."""
+    updates_per_step: float = 0.5
+    """Gradient steps per transition collected (the replay ratio)."""
+    target_every: int = 500
+    """Gradient steps between target-network copies."""
+    eps_start: float = 1.0
+    eps_decay: float = 0.995
+    """Factor applied to epsilon at the end of every episode."""
+    eps_min: float = 0.02
+    alpha: float = 0.6
+    """Priority exponent."""
+    beta_start: float = 0.4
+    """Importance-weight exponent at the start, annealed linearly to 1."""
+    beta_episodes: int = 2000
+    """Episodes over which beta reaches 1."""
+    grad_clip: float = 10.0
+
+
+class Rainbow:
+    def __init__(self, arch: Arch, num_envs: int, cfg: RainbowConfig = RainbowConfig(), seed: int = 0):
+        self.cfg, self.arch, self.num_envs = cfg, arch, num_envs
+        torch.manual_seed(seed)
+        self.q = QNet(arch)
+        self.target = QNet(arch)
+        self.target.load_state_dict(self.q.state_dict())
+        self.opt = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
+        self.replay = PrioritizedReplay(cfg.buffer, self.q.body.fc1.in_features,
+                                        LSTM_SIZE if arch is Arch.LSTM else 0, cfg.alpha, seed=seed)
+        self.nstep = NStep(num_envs, cfg.n_step, cfg.gamma)
+        self.rng = np.random.default_rng(seed)
+        self.epsilon = cfg.eps_start
+        self.episodes = 0
+        self.updates = 0
+        self.collected = 0
+        self._debt = 0.0
+        self.state = self.q.body.initial_state(num_envs) if arch is Arch.LSTM else None
+
+    @property
+    def policy(self) -> QNet:
+        """The network that is exported and mutated."""
+        return self.q
+
+    # ------------------------------------------------------------------ acting
+    def begin_episodes(self, envs: np.ndarray) -> None:
+        """Zeroes the recurrent state of the environments whose episode starts now."""
+        if self.state is not None and envs.any():
+            m = torch.as_tensor(~envs, dtype=torch.float32)[:, None]
+            self.state = (self.state[0] * m, self.state[1] * m)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Epsilon-greedy actions (N,) for observations (N, 17); advances the state."""
+        self._prev_state = self.state
+        q, self.state = self.q(torch.as_tensor(obs, dtype=torch.float32), self.state)
+        greedy = q.argmax(dim=1).numpy()
+        explore = self.rng.random(len(obs)) < self.epsilon
+        return np.where(explore, self.rng.integers(0, N_ACTIONS, len(obs)), greedy)
+
+    def observe(self, obs, actions, rewards, next_obs, terminated, truncated, ignore: np.ndarray) -> float | None:
+        """Stores the step's transitions and runs the gradient steps it pays for; returns
+        the last loss (None without an update)."""
+        for e in range(self.num_envs):
+            if ignore[e]:
+                continue
+            s = ns = None
+            if self.state is not None:
+                s = (self._prev_state[0][e].numpy(), self._prev_state[1][e].numpy())
+                ns = (self.state[0][e].numpy(), self.state[1][e].numpy())
+            for t in self.nstep.push(e, obs[e], int(actions[e]), float(rewards[e]), next_obs[e],
+                                     bool(terminated[e]), bool(truncated[e]), s, ns):
+                self.replay.add(t)
+                self.collected += 1
+                self._debt += self.cfg.updates_per_step
+        loss = None
+        while self._debt >= 1.0 and len(self.replay) >= self.cfg.learning_starts:
+            loss = self.update()
+            self._debt -= 1.0
+        if len(self.replay) < self.cfg.learning_starts:
+            self._debt = 0.0
+        return loss
+
+    def end_episodes(self, n: int) -> None:
+        """Epsilon decays once per finished episode."""
+        for _ in range(n):
+            self.episodes += 1
+            self.epsilon = max(self.cfg.eps_min, self.epsilon * self.cfg.eps_decay)
+
+    def add_transitions(self, transitions: list[Transition]) -> None:
+        """Transitions from elsewhere (the population's evaluation runs)."""
+        for t in transitions:
+            self.replay.add(t)
+
+    # ---------------------------------------------------------------- learning
+    @property
+    def beta(self) -> float:
+        c = self.cfg
+        return min(1.0, c.beta_start + (1.0 - c.beta_start) * self.episodes / max(c.beta_episodes, 1))
+
+    def td_targets(self, reward: torch.Tensor, discount: torch.Tensor, next_obs: torch.Tensor, next_state,
+                   q_next_online: torch.Tensor | None = None) -> torch.Tensor:
+        """Double-Q n-step target: R + gamma^n Q_target(s', argmax_a Q_online(s', a));
+        ``discount`` is gamma^n, or 0 after a terminal. ``q_next_online`` may pass the
+        online network's Q(s', .) when it is already computed."""
+        with torch.no_grad():
+            if q_next_online is None:
+                q_next_online = self.q(next_obs, next_state)[0]
+            a_star = q_next_online.argmax(dim=1, keepdim=True)
+            q_next = self.target(next_obs, next_state)[0].gather(1, a_star)[:, 0]
+            return reward + discount * q_next
+
+    def update(self) -> float:
+        c, rb = self.cfg, self.replay
+        idx, w = rb.sample(c.batch, self.beta)
+        obs = torch.as_tensor(rb.obs[idx])
+        next_obs = torch.as_tensor(rb.next_obs[idx])
+        state = next_state = None
+        if rb.state_dim:
+            st, nst = torch.as_tensor(rb.state[idx]), torch.as_tensor(rb.next_state[idx])
+            state, next_state = (st[:, 0], st[:, 1]), (nst[:, 0], nst[:, 1])
+        # One online pass over (s, s') serves the prediction and the double-Q action choice.
+        both = self.q(torch.cat([obs, next_obs]), None if state is None else
+                      (torch.cat([state[0], next_state[0]]), torch.cat([state[1], next_state[1]])))[0]
+        q_all = both[:c.batch]
+        target = self.td_targets(torch.as_tensor(rb.reward[idx]), torch.as_tensor(rb.discount[idx]), next_obs,
+                                 next_state, both[c.batch:].detach())
+        q = q_all.gather(1, torch.as_tensor(rb.action[idx])[:, None])[:, 0]
+        td = target - q
+        loss = (torch.as_tensor(w) * functional.smooth_l1_loss(q, target, reduction="none")).mean()
+        self.opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.q.parameters(), c.grad_clip)
+        self.opt.step()
+        rb.update(idx, td.detach().numpy())
+        self.updates += 1
+        if self.updates % c.target_every == 0:
+            self.sync_target()
+        return float(loss.detach())
+
+    def sync_target(self) -> None:
+        self.target.load_state_dict(self.q.state_dict())
+
+    def policy_changed(self) -> None:
+        """Called after the population replaced or blended the policy's weights."""
+        self.sync_target()
+        self.opt = torch.optim.Adam(self.q.parameters(), lr=self.cfg.lr)
+
+    # ------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {"q": self.q.state_dict(), "target": self.target.state_dict(), "opt": self.opt.state_dict(),
+                "replay": self.replay.state_dict(), "nstep": [list(q) for q in self.nstep.queues],
+                "rng": self.rng.bit_generator.state, "epsilon": self.epsilon, "episodes": self.episodes,
+                "updates": self.updates, "collected": self.collected, "debt": self._debt,
+                "state": None if self.state is None else [t.clone() for t in self.state]}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.q.load_state_dict(d["q"])
+        self.target.load_state_dict(d["target"])
+        self.opt.load_state_dict(d["opt"])
+        self.replay.load_state_dict(d["replay"])
+        for q, items in zip(self.nstep.queues, d["nstep"], strict=True):
+            q.clear()
+            q.extend(items)
+        self.rng.bit_generator.state = d["rng"]
+        self.epsilon, self.episodes, self.updates = d["epsilon"], d["episodes"], d["updates"]
+        self.collected, self._debt = d["collected"], d["debt"]
+        self.state = None if d["state"] is None else tuple(d["state"])

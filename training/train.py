@@ -1,0 +1,442 @@
+"""``aquashield train``: one algorithm, one seed, one output folder.
+
+An **epoch is one episode** (the paper's convention): the episode counter advances
+whenever any boat of the vector environment ends an episode, and the **success rate**
+is the share of the last 100 episodes that reached their target. One seed fixes the
+initial weights and the environments' target and sea sequences, so every algorithm run
+with that seed starts from the same network and sees the same targets.
+
+The output folder gets:
+
+* ``checkpoint.pt``: agent, optimiser, replay or rollout, simulation state and counters,
+  written atomically every ``checkpoint_every`` episodes; ``--resume`` continues exactly;
+* ``metrics.csv``: one row per episode; ``population.csv``: one row per population phase;
+* ``best/``: the ``best_k`` policies with the highest success rate (the paper's selection),
+  ``policy.onnx``: the best of them, ``final.onnx``: the last policy;
+* ``policy.shield`` and ``report/``: the shield index and verification report of
+  ``policy.onnx`` for the shipped properties (``shield/properties/paper_*.toml``);
+* ``summary.json``: final success rate, episodes and wall-clock to 95 %, the population
+  phase's share of wall-clock, and the verification figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import io
+import json
+import os
+import subprocess
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field, replace
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sim_fmu.contract import ActionMode
+from sim_fmu.vector_env import AquaticNavVectorEnv
+from training.errors import TrainError
+from training.export import check_export, export_policy, policy_metadata
+from training.nets import Arch, PolicyNet, QNet
+from training.population import Blend, Evaluator, PopulationConfig, population_phase
+from training.ppo import PPO, PPOConfig
+from training.rainbow import Rainbow, RainbowConfig
+from training.replay import NStep
+
+PROPERTIES = Path(__file__).resolve().parents[1] / "shield" / "properties"
+WINDOW = 100
+CHECKPOINT_VERSION = 1
+
+
+class Algo(Enum):
+    RAINBOW = "rainbow"
+    PPO = "ppo"
+    GRAINBOW = "grainbow"
+    GPPO = "gppo"
+    PER = "per"
+    PEPPO = "peppo"
+
+    @property
+    def value_based(self) -> bool:
+        return self in (Algo.RAINBOW, Algo.GRAINBOW, Algo.PER)
+
+    @property
+    def blend(self) -> Blend | None:
+        return {Algo.GRAINBOW: Blend.REPLACE, Algo.GPPO: Blend.REPLACE, Algo.PER: Blend.CROSSOVER,
+                Algo.PEPPO: Blend.CROSSOVER}.get(self)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    algo: Algo
+    """Learner and population mode."""
+    out: Path
+    """Output folder."""
+    arch: Arch = Arch.LSTM
+    """Policy network: the paper's LSTM or the 2 x 64 feed-forward option."""
+    seed: int = 0
+    """Fixes the initial weights and every random sequence."""
+    episodes: int = 2000
+    """Training budget in episodes (epochs)."""
+    num_envs: int = 8
+    """Boats stepped together in one FMU instance."""
+    scenario: str = "training"
+    """Training scenario (name or TOML path)."""
+    checkpoint_every: int = 100
+    """Episodes between checkpoints (and best-k candidates)."""
+    best_k: int = 5
+    """Policies kept by success rate."""
+    verify: bool = True
+    """Verify the shipped policy and write the shield index after training."""
+    verify_timeout_s: float = 30.0
+    """Verification budget per property."""
+    workers: int = 2
+    """Worker processes for the population's evaluation and the verifier."""
+    resume: bool = False
+    """Continue from ``out/checkpoint.pt``."""
+    progress: bool = True
+    """Show a progress bar."""
+    rainbow: RainbowConfig = field(default_factory=RainbowConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    population: PopulationConfig = field(default_factory=PopulationConfig)
+
+    def validate(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes={self.episodes} must be at least 1")
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs={self.num_envs} must be at least 1")
+        if self.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every={self.checkpoint_every} must be at least 1")
+        if self.best_k < 1:
+            raise ValueError(f"best_k={self.best_k} must be at least 1")
+        if self.workers < 1:
+            raise ValueError(f"workers={self.workers} must be at least 1")
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def make_agent(cfg: TrainConfig) -> Rainbow | PPO:
+    if cfg.algo.value_based:
+        return Rainbow(cfg.arch, cfg.num_envs, cfg.rainbow, cfg.seed)
+    return PPO(cfg.arch, cfg.num_envs, cfg.ppo, cfg.seed)
+
+
+METRIC_FIELDS = ("episode", "env", "success", "collision", "return", "length", "success_rate", "epsilon", "steps",
+                 "wall_s")
+
+
+@dataclass
+class Progress:
+    """The trainer's counters (checkpointed)."""
+
+    episodes: int = 0
+    steps: int = 0
+    wall_s: float = 0.0
+    population_s: float = 0.0
+    window: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    returns: np.ndarray | None = None
+    lengths: np.ndarray | None = None
+    episode_to_95: int | None = None
+    wall_to_95_s: float | None = None
+    best: list = field(default_factory=list)
+    """(success rate, episode, file name) of the kept policies, best first."""
+    next_population: int = 0
+    next_checkpoint: int = 0
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.window)) if self.window else 0.0
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig):
+        cfg.validate()
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.mode = ActionMode.DISCRETE if cfg.algo.value_based else ActionMode.CONTINUOUS
+        self.agent = make_agent(cfg)
+        self.rng = np.random.default_rng(cfg.seed + 7919)
+        self.prog = Progress(next_population=cfg.population.every, next_checkpoint=cfg.checkpoint_every)
+        self.commit = git_commit()
+
+    # ------------------------------------------------------------- the loop
+    def run(self) -> dict:
+        cfg, out = self.cfg, self.out
+        torch.set_num_threads(1)  # small networks: one thread per process is as fast, and leaves a core free
+        ckpt = out / "checkpoint.pt"
+        if cfg.resume:
+            if not ckpt.exists():
+                raise TrainError(f"--resume: no checkpoint at {ckpt}; run without --resume to start")
+        elif ckpt.exists():
+            raise TrainError(f"{out} already holds a run (checkpoint.pt); pass --resume to continue it or choose "
+                             "another --out")
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "best").mkdir(exist_ok=True)
+        env = AquaticNavVectorEnv(cfg.num_envs, cfg.scenario, self.mode)
+        evaluator = None
+        try:
+            obs, _ = env.reset(seed=cfg.seed)
+            fresh = np.ones(cfg.num_envs, bool)
+            ignore = np.zeros(cfg.num_envs, bool)
+            self.prog.returns, self.prog.lengths = np.zeros(cfg.num_envs), np.zeros(cfg.num_envs, np.int64)
+            if cfg.resume:
+                obs, fresh, ignore = self._load(ckpt, env)
+            p = self.prog
+            self._open_metrics(resume=cfg.resume)
+            if cfg.algo.blend is not None:
+                evaluator = Evaluator(self._policy_factory(), cfg.population)
+            bar = self._bar()
+            t_last = time.perf_counter()
+            while p.episodes < cfg.episodes:
+                self.agent.begin_episodes(fresh)
+                actions = self.agent.act(obs)
+                nobs, rew, term, trunc, info = env.step(actions)
+                self.agent.observe(obs, actions, rew, nobs, term, trunc, ignore)
+                live = ~ignore
+                p.steps += int(live.sum())
+                p.returns += np.where(live, rew, 0.0)
+                p.lengths += live
+                ended = (term | trunc) & live
+                now = time.perf_counter()
+                p.wall_s += now - t_last
+                t_last = now
+                for e in np.flatnonzero(ended):
+                    self._episode_done(int(e), bool(info["is_success"][e]), bool(info["collision"][e]))
+                    if bar is not None:
+                        bar.update(1)
+                self.agent.end_episodes(int(ended.sum()))
+                fresh, ignore, obs = ignore, term | trunc, nobs
+                if evaluator is not None and p.episodes >= p.next_population:
+                    self._population(evaluator)
+                    p.next_population += cfg.population.every
+                    t_last = time.perf_counter()
+                if p.episodes >= p.next_checkpoint or p.episodes >= cfg.episodes:
+                    self._keep_best()
+                    self._checkpoint(ckpt, env, obs, fresh, ignore)
+                    p.next_checkpoint += cfg.checkpoint_every
+                    t_last = time.perf_counter()
+                if bar is not None:
+                    bar.set_postfix(success=f"{p.success_rate:.0%}", steps_s=f"{p.steps / max(p.wall_s, 1e-9):.0f}",
+                                    refresh=False)
+            if bar is not None:
+                bar.close()
+        finally:
+            if evaluator is not None:
+                evaluator.close()
+            env.close()
+            self._close_metrics()
+        return self._finish()
+
+    def _bar(self):
+        if not self.cfg.progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=self.cfg.episodes, initial=self.prog.episodes, desc=f"train {self.cfg.algo.value}",
+                    unit="ep")
+
+    def _episode_done(self, e: int, success: bool, collision: bool) -> None:
+        p = self.prog
+        p.episodes += 1
+        p.window.append(1.0 if success else 0.0)
+        if p.episode_to_95 is None and len(p.window) == WINDOW and p.success_rate >= 0.95:
+            p.episode_to_95, p.wall_to_95_s = p.episodes, p.wall_s
+        eps = getattr(self.agent, "epsilon", float("nan"))
+        self._metrics.writerow([p.episodes, e, int(success), int(collision), f"{p.returns[e]:.4f}", int(p.lengths[e]),
+                                f"{p.success_rate:.4f}", f"{eps:.4f}", p.steps, f"{p.wall_s:.2f}"])
+        p.returns[e], p.lengths[e] = 0.0, 0
+
+    # ---------------------------------------------------------- population
+    def _policy_factory(self):
+        return functools.partial(QNet if self.cfg.algo.value_based else PolicyNet, self.cfg.arch)
+
+    def _population(self, evaluator: Evaluator) -> None:
+        cfg, p = self.cfg, self.prog
+        t0 = time.perf_counter()
+        norm = None if cfg.algo.value_based else self.agent.obs_normaliser()
+        keep = cfg.algo.value_based and cfg.arch is Arch.MLP and cfg.population.replay_share > 0
+        report, results = population_phase(self.agent.policy, evaluator, cfg.population, cfg.algo.blend, self.rng,
+                                           cfg.seed + p.episodes, norm, keep_transitions=keep)
+        if report.winner is not None:
+            self.agent.policy_changed()
+        if keep:
+            self._replay_evaluation(results)
+        dt = time.perf_counter() - t0
+        p.population_s += dt
+        p.wall_s += dt
+        new = not (self.out / "population.csv").exists()
+        with open(self.out / "population.csv", "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(["episode", "agent_fitness", "children_fitness", "winner", "seconds"])
+            w.writerow([p.episodes, report.fitness[0], " ".join(map(str, report.fitness[1:])),
+                        "" if report.winner is None else report.winner, f"{dt:.2f}"])
+
+    def _replay_evaluation(self, results) -> None:
+        """A random share of each individual's evaluation steps, as n-step transitions."""
+        c = self.cfg.rainbow
+        for r in results:
+            ns = NStep(1, c.n_step, c.gamma)
+            trans = []
+            for o, a, rew, no, te, tr in r.transitions:
+                trans += ns.push(0, o, a, rew, no, te, tr)
+            keep = self.rng.random(len(trans)) < self.cfg.population.replay_share
+            self.agent.add_transitions([t for t, k in zip(trans, keep, strict=True) if k])
+
+    # --------------------------------------------------------- best and export
+    def _metadata(self, extra: dict | None = None) -> dict[str, str]:
+        return policy_metadata(self.agent.policy, self.cfg.algo.value, self.cfg.seed, self.commit, extra)
+
+    def _export(self, path: Path, extra: dict | None = None) -> Path:
+        norm = None if self.cfg.algo.value_based else self.agent.obs_normaliser()
+        export_policy(self.agent.policy, path, self._metadata(extra), norm)
+        check_export(self.agent.policy, path, norm)
+        return path
+
+    def _keep_best(self) -> None:
+        p, k = self.prog, self.cfg.best_k
+        if len(p.window) < min(WINDOW, self.cfg.episodes):
+            return
+        sr = p.success_rate
+        if len(p.best) >= k and sr < p.best[-1][0]:
+            return
+        name = f"ep{p.episodes:06d}_sr{round(100 * sr):03d}.onnx"
+        self._export(self.out / "best" / name, {"episode": p.episodes, "success_rate": f"{sr:.4f}"})
+        p.best.append((sr, p.episodes, name))
+        p.best.sort(key=lambda b: (-b[0], -b[1]))
+        for _, _, drop in p.best[k:]:
+            (self.out / "best" / drop).unlink(missing_ok=True)
+        p.best = p.best[:k]
+
+    # --------------------------------------------------------- checkpoints
+    def _checkpoint(self, path: Path, env: AquaticNavVectorEnv, obs, fresh, ignore) -> None:
+        self._metrics_file.flush()
+        os.fsync(self._metrics_file.fileno())
+        state = {"version": CHECKPOINT_VERSION, "config": self._config_json(), "agent": self.agent.state_dict(),
+                 "env": env.get_state(), "obs": obs, "fresh": fresh, "ignore": ignore,
+                 "rng": self.rng.bit_generator.state,
+                 "progress": asdict(self.prog) | {"window": list(self.prog.window)}}
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        _atomic_bytes(path, buf.getvalue())
+
+    def _config_json(self) -> dict:
+        d = asdict(self.cfg)
+        d = {k: (v.value if isinstance(v, Enum) else str(v) if isinstance(v, Path) else v) for k, v in d.items()}
+        for k in ("resume", "progress", "episodes", "out"):
+            d.pop(k)
+        return d
+
+    def _load(self, path: Path, env: AquaticNavVectorEnv):
+        try:
+            state = torch.load(path, weights_only=False)
+        except Exception as e:  # torch raises many kinds for a damaged file
+            raise TrainError(f"{path}: cannot read the checkpoint ({e}); it is damaged - start a new run") from None
+        if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
+            raise TrainError(f"{path}: not an aquashield checkpoint of version {CHECKPOINT_VERSION}")
+        mine = self._config_json()
+        theirs = state["config"]
+        diff = sorted(k for k in mine if mine[k] != theirs.get(k))
+        if diff:
+            raise TrainError(f"{path} was written with other settings ({', '.join(diff)}): "
+                             + "; ".join(f"{k}={theirs.get(k)!r} here {mine[k]!r}" for k in diff))
+        self.agent.load_state_dict(state["agent"])
+        env.set_state(state["env"])
+        self.rng.bit_generator.state = state["rng"]
+        pd = dict(state["progress"])
+        pd["window"] = deque(pd["window"], maxlen=WINDOW)
+        self.prog = Progress(**pd)
+        self._truncate_metrics(self.prog.episodes)
+        return state["obs"], state["fresh"], state["ignore"]
+
+    # ------------------------------------------------------------- metrics
+    def _open_metrics(self, resume: bool) -> None:
+        path = self.out / "metrics.csv"
+        new = not resume or not path.exists()
+        self._metrics_file = open(path, "w" if new else "a", newline="")  # noqa: SIM115 - closed in run()
+        self._metrics = csv.writer(self._metrics_file)
+        if new:
+            self._metrics.writerow(METRIC_FIELDS)
+
+    def _close_metrics(self) -> None:
+        f = getattr(self, "_metrics_file", None)
+        if f is not None:
+            f.close()
+
+    def _truncate_metrics(self, episodes: int) -> None:
+        """Drops rows written after the checkpoint (the run repeats those episodes)."""
+        path = self.out / "metrics.csv"
+        if not path.exists():
+            return
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+        kept = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= episodes]
+        text = io.StringIO()
+        csv.writer(text).writerows(kept)
+        _atomic_bytes(path, text.getvalue().encode())
+        pop = self.out / "population.csv"
+        if pop.exists():
+            with open(pop, newline="") as f:
+                rows = list(csv.reader(f))
+            kept = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= episodes]
+            text = io.StringIO()
+            csv.writer(text).writerows(kept)
+            _atomic_bytes(pop, text.getvalue().encode())
+
+    # -------------------------------------------------------------- finish
+    def _finish(self) -> dict:
+        cfg, p, out = self.cfg, self.prog, self.out
+        self._export(out / "final.onnx", {"episode": p.episodes, "success_rate": f"{p.success_rate:.4f}"})
+        if p.best:
+            src = out / "best" / p.best[0][2]
+            _atomic_bytes(out / "policy.onnx", src.read_bytes())
+        else:
+            _atomic_bytes(out / "policy.onnx", (out / "final.onnx").read_bytes())
+        summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "seed": cfg.seed, "episodes": p.episodes,
+                   "steps": p.steps, "final_success_rate": p.success_rate, "episodes_to_95": p.episode_to_95,
+                   "wall_to_95_s": p.wall_to_95_s, "wall_s": p.wall_s,
+                   "population_share": p.population_s / p.wall_s if p.wall_s > 0 else 0.0,
+                   "best": [{"success_rate": s, "episode": e, "file": f"best/{n}"} for s, e, n in p.best],
+                   "commit": self.commit}
+        if cfg.verify:
+            summary["verification"] = self._verify(out / "policy.onnx")
+        _atomic_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+        return summary
+
+    def _verify(self, model: Path) -> list[dict]:
+        from shield.verify import VerifyConfig, run_verify
+
+        spec = PROPERTIES / ("paper_discrete.toml" if self.cfg.algo.value_based else "paper_continuous.toml")
+        vc = VerifyConfig(model, spec, self.cfg.verify_timeout_s, self.cfg.workers, index=self.out / "policy.shield",
+                          report=self.out / "report")
+        results, _, _ = run_verify(vc, progress=self.cfg.progress)
+        return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
+                 "violation_upper": r.violation_upper,
+                 "violation_estimate": None if r.estimate is None else r.estimate.value} for s, r in results]
+
+
+def train(cfg: TrainConfig) -> dict:
+    return Trainer(cfg).run()
+
+
+def config_with(cfg: TrainConfig, **changes) -> TrainConfig:
+    return replace(cfg, **changes)
