@@ -96,6 +96,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_train(args: argparse.Namespace) -> int:
+    from training.bench_train import BenchTrainConfig, run
+
+    seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip())
+    algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
+    cfg = BenchTrainConfig(Path(args.out), seeds, args.episodes, algos, args.arch, args.jobs, args.verify_timeout)
+    print(run(cfg, progress=sys.stderr.isatty()))
+    print(f"curves: {cfg.out / 'curves.png'}; table: {cfg.out / 'table.md'}")
+    return 0
+
+
 def _cmd_bench_verify(args: argparse.Namespace) -> int:
     from shield.bab import Method
     from shield.bench_verify import run
@@ -150,6 +161,15 @@ def build_parser() -> argparse.ArgumentParser:
     bv.add_argument("--suites", default="cartpole,acasxu", help="comma-separated suites (default: both)")
     bv.add_argument("--methods", default="interval,symbolic", help="comma-separated methods (default: both)")
     bv.set_defaults(func=_cmd_bench_verify)
+    bt = bsub.add_parser("train", help="the paper's comparison: six algorithms over seeds, curves and IQM table")
+    bt.add_argument("--out", default="bench_train", help="output folder (default: bench_train)")
+    bt.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default: 0,1,2)")
+    bt.add_argument("--episodes", type=_positive_int, default=2000, help="episode budget per run (default: 2000)")
+    bt.add_argument("--algos", default="rainbow,grainbow,per,ppo,gppo,peppo", help="comma-separated algorithms")
+    bt.add_argument("--arch", choices=["lstm", "mlp"], default="mlp", help="network of every run (default: mlp)")
+    bt.add_argument("--jobs", type=_positive_int, default=2, help="runs at a time (default: 2)")
+    bt.add_argument("--verify-timeout", type=float, default=20.0, help="verification seconds per property")
+    bt.set_defaults(func=_cmd_bench_train)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)

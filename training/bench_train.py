@@ -1,0 +1,225 @@
+"""``aquashield bench train``: the paper's comparison of the six algorithms over seeds.
+
+Every (algorithm, seed) pair is one ``aquashield train`` run with the same episode
+budget, run as independent processes (``--jobs`` at a time; each run is one torch
+thread). Writes into ``--out``:
+
+* ``curves.png``: success rate (share of the last 100 episodes) against episodes, mean
+  and standard deviation over seeds, one panel per action space;
+* ``table.md`` and ``table.json``: per algorithm the final success rate, episodes to
+  95 %, wall-clock to 95 % and the verified violation (upper bound and sampled estimate)
+  of the run's shipped policy, each as the interquartile mean over seeds with a 95 %
+  percentile-bootstrap confidence interval (Agarwal et al., NeurIPS 2021; with one task
+  the stratified bootstrap is the plain bootstrap over seeds). A run that never reaches
+  95 % counts as budget + 1 episodes and its full wall-clock (a censored value, marked
+  with >=);
+* ``runs/ALGO_sSEED/``: each run's folder (metrics, policies, shield index, report).
+
+Runs that already finished (``summary.json`` present) are reused, and interrupted ones
+resume from their checkpoints, so the benchmark itself can be stopped and restarted.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ALGOS = ("rainbow", "grainbow", "per", "ppo", "gppo", "peppo")
+
+
+@dataclass(frozen=True)
+class BenchTrainConfig:
+    out: Path
+    """Output folder."""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    episodes: int = 2000
+    """Episode budget of every run."""
+    algos: tuple[str, ...] = ALGOS
+    arch: str = "mlp"
+    """Network of every run (lstm or mlp)."""
+    jobs: int = 2
+    """Runs at a time."""
+    verify_timeout_s: float = 20.0
+    """Verification budget per property of each shipped policy."""
+
+
+def iqm(x: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50 % (25 % trimmed from each end)."""
+    x = np.sort(np.asarray(x, np.float64))
+    n = x.size
+    k = int(0.25 * n)
+    return float(x[k:n - k].mean())
+
+
+def bootstrap_ci(x: np.ndarray, stat=iqm, reps: int = 2000, confidence: float = 0.95, seed: int = 0
+                 ) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``stat`` over the runs (seeds) in ``x``."""
+    x = np.asarray(x, np.float64)
+    rng = np.random.default_rng(seed)
+    vals = np.array([stat(x[rng.integers(0, x.size, x.size)]) for _ in range(reps)])
+    a = (1.0 - confidence) / 2
+    return float(np.quantile(vals, a)), float(np.quantile(vals, 1 - a))
+
+
+def _run_dir(cfg: BenchTrainConfig, algo: str, seed: int) -> Path:
+    return cfg.out / "runs" / f"{algo}_s{seed}"
+
+
+def _command(cfg: BenchTrainConfig, algo: str, seed: int) -> list[str]:
+    d = _run_dir(cfg, algo, seed)
+    cmd = [sys.executable, "-m", "aquashield.cli", "train", "--algo", algo, "--arch", cfg.arch, "--seed", str(seed),
+           "--episodes", str(cfg.episodes), "--out", str(d), "--verify-timeout", str(cfg.verify_timeout_s),
+           "--workers", "2"]
+    if (d / "checkpoint.pt").exists():
+        cmd.append("--resume")
+    return cmd
+
+
+def run_all(cfg: BenchTrainConfig, progress: bool = True) -> None:
+    """Runs every missing (algorithm, seed) pair, ``jobs`` at a time."""
+    todo = [(a, s) for s in cfg.seeds for a in cfg.algos if not (_run_dir(cfg, a, s) / "summary.json").exists()]
+    running: list[tuple[str, int, subprocess.Popen, object]] = []
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), desc="bench train runs", unit="run", disable=not progress)
+    (cfg.out / "logs").mkdir(parents=True, exist_ok=True)
+    try:
+        while todo or running:
+            while todo and len(running) < cfg.jobs:
+                a, s = todo.pop(0)
+                log = open(cfg.out / "logs" / f"{a}_s{s}.log", "w")  # noqa: SIM115 - closed when the run ends
+                running.append((a, s, subprocess.Popen(_command(cfg, a, s), stdout=log, stderr=subprocess.STDOUT,
+                                                       env=os.environ | {"OMP_NUM_THREADS": "1"}), log))
+            time.sleep(1.0)
+            for item in list(running):
+                a, s, proc, log = item
+                if proc.poll() is not None:
+                    log.close()
+                    running.remove(item)
+                    bar.update(1)
+                    if proc.returncode != 0:
+                        raise RuntimeError(f"run {a} seed {s} failed (exit {proc.returncode}); see "
+                                           f"{cfg.out / 'logs' / f'{a}_s{s}.log'}")
+    finally:
+        for _, _, proc, log in running:
+            proc.terminate()
+            proc.wait()
+            log.close()
+        bar.close()
+
+
+def _curve(run: Path, episodes: int) -> np.ndarray:
+    with open(run / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    sr = np.array([float(r["success_rate"]) for r in rows])
+    out = np.full(episodes, np.nan)
+    out[:min(episodes, sr.size)] = sr[:episodes]
+    return out
+
+
+def summarise(cfg: BenchTrainConfig) -> dict:
+    """Reads every run's summary and metrics; writes curves.png, table.md and table.json."""
+    table: dict[str, dict] = {}
+    curves: dict[str, np.ndarray] = {}
+    for a in cfg.algos:
+        runs = [_run_dir(cfg, a, s) for s in cfg.seeds]
+        sums = [json.loads((r / "summary.json").read_text()) for r in runs]
+        curves[a] = np.stack([_curve(r, cfg.episodes) for r in runs])
+        final = np.array([s["final_success_rate"] for s in sums])
+        reached = [s["episodes_to_95"] is not None for s in sums]
+        ep95 = np.array([s["episodes_to_95"] if s["episodes_to_95"] is not None else cfg.episodes + 1 for s in sums])
+        wall95 = np.array([s["wall_to_95_s"] if s["wall_to_95_s"] is not None else s["wall_s"] for s in sums])
+        row = {"final_success": final, "episodes_to_95": ep95, "wall_to_95_s": wall95,
+               "population_share": np.array([s["population_share"] for s in sums])}
+        for k in ("violation_upper", "violation_estimate"):
+            vals = []
+            for s in sums:
+                v = [p[k] for p in s.get("verification", []) if p[k] is not None]
+                vals.append(float(np.mean(v)) if v else np.nan)
+            row[k] = np.array(vals)
+        table[a] = {"runs": len(runs), "reached_95": int(sum(reached)), "censored_95": not all(reached),
+                    **{k: {"iqm": iqm(v), "ci95": bootstrap_ci(v), "values": v.tolist()} for k, v in row.items()
+                       if not np.isnan(v).any()}}
+    _plot(cfg, curves)
+    _write_table(cfg, table)
+    return table
+
+
+def _plot(cfg: BenchTrainConfig, curves: dict[str, np.ndarray]) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.2), dpi=110)
+    FigureCanvasAgg(fig)
+    panels = [("value-based (7 actions)", ("rainbow", "grainbow", "per")),
+              ("policy-gradient (2 motors)", ("ppo", "gppo", "peppo"))]
+    for i, (title, names) in enumerate(panels):
+        ax = fig.add_subplot(1, 2, i + 1)
+        for a in names:
+            if a not in curves:
+                continue
+            c = curves[a]
+            x = np.arange(1, c.shape[1] + 1)
+            m, s = np.nanmean(c, 0), np.nanstd(c, 0)
+            ax.plot(x, 100 * m, label=a.upper() if len(a) <= 5 else a.capitalize())
+            ax.fill_between(x, 100 * (m - s), 100 * (m + s), alpha=0.2)
+        ax.axhline(95, color="grey", lw=0.8, ls="--")
+        ax.set_xlabel("episode")
+        ax.set_ylabel("success rate, last 100 episodes (%)")
+        ax.set_ylim(0, 100)
+        ax.set_title(f"{title}, {cfg.arch}, {len(cfg.seeds)} seeds", fontsize=9)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    path = cfg.out / "curves.png"
+    tmp = path.with_name("curves.png.tmp")
+    fig.savefig(tmp, format="png")
+    os.replace(tmp, path)
+    return path
+
+
+def _fmt(entry: dict | None, scale: float = 1.0, digits: int = 0, censored: bool = False, unit: str = "") -> str:
+    if entry is None:
+        return "n/a"
+    lo, hi = entry["ci95"]
+    mark = ">= " if censored else ""
+    return f"{mark}{scale * entry['iqm']:.{digits}f}{unit} [{scale * lo:.{digits}f}, {scale * hi:.{digits}f}]"
+
+
+def _write_table(cfg: BenchTrainConfig, table: dict) -> None:
+    lines = [f"Budget {cfg.episodes} episodes, network {cfg.arch}, seeds {', '.join(map(str, cfg.seeds))}. "
+             "Interquartile mean over seeds [95 % bootstrap CI].", "",
+             "| algorithm | final success | episodes to 95 % | wall-clock to 95 % | reached 95 % | population share "
+             "| violation (upper bound) | violation (sampled) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for a, t in table.items():
+        c = t["censored_95"]
+        lines.append(f"| {a} | {_fmt(t.get('final_success'), 100, 1, unit=' %')} | "
+                     f"{_fmt(t.get('episodes_to_95'), censored=c)} | {_fmt(t.get('wall_to_95_s'), 1 / 60, 1, c, ' min')} "
+                     f"| {t['reached_95']}/{t['runs']} | {_fmt(t.get('population_share'), 100, 1, unit=' %')} | "
+                     f"{_fmt(t.get('violation_upper'), 100, 1, unit=' %')} | "
+                     f"{_fmt(t.get('violation_estimate'), 100, 3, unit=' %')} |")
+    text = "\n".join(lines) + "\n"
+    for name, data in (("table.md", text), ("table.json", json.dumps(table, indent=2) + "\n")):
+        tmp = cfg.out / (name + ".tmp")
+        tmp.write_text(data)
+        os.replace(tmp, cfg.out / name)
+
+
+def run(cfg: BenchTrainConfig, progress: bool = True) -> str:
+    unknown = sorted(set(cfg.algos) - set(ALGOS))
+    if unknown:
+        raise ValueError(f"unknown algorithms {unknown}; choose from {', '.join(ALGOS)}")
+    if not cfg.seeds:
+        raise ValueError("give at least one seed")
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    run_all(cfg, progress)
+    summarise(cfg)
+    return (cfg.out / "table.md").read_text()
