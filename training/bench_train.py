@@ -202,7 +202,8 @@ def _write_table(cfg: BenchTrainConfig, table: dict) -> None:
     for a, t in table.items():
         c = t["censored_95"]
         lines.append(f"| {a} | {_fmt(t.get('final_success'), 100, 1, unit=' %')} | "
-                     f"{_fmt(t.get('episodes_to_95'), censored=c)} | {_fmt(t.get('wall_to_95_s'), 1 / 60, 1, c, ' min')} "
+                     f"{_fmt(t.get('episodes_to_95'), censored=c)} | "
+                     f"{_fmt(t.get('wall_to_95_s'), 1 / 60, 1, c, ' min')} "
                      f"| {t['reached_95']}/{t['runs']} | {_fmt(t.get('population_share'), 100, 1, unit=' %')} | "
                      f"{_fmt(t.get('violation_upper'), 100, 1, unit=' %')} | "
                      f"{_fmt(t.get('violation_estimate'), 100, 3, unit=' %')} |")

@@ -136,7 +136,8 @@ def _evaluate_group(args) -> list[TourResult]:
     try:
         obs, _ = env.reset(seed=[seed] * k)
         states = [None] * k
-        ignore = np.zeros(k, bool)
+        ignore = np.zeros(k, bool)  # this step is an autoreset: its action is not used
+        fresh = np.zeros(k, bool)  # this observation starts an episode: zero the state first
         while (episodes < tour).any():
             acts = []
             with torch.no_grad():
@@ -144,7 +145,7 @@ def _evaluate_group(args) -> list[TourResult]:
                     x = obs[i:i + 1]
                     if ind.obs_mean is not None:
                         x = ((x - ind.obs_mean) / ind.obs_std).astype(np.float32)
-                    if ignore[i]:
+                    if fresh[i]:
                         states[i] = None
                     y, states[i] = net(torch.as_tensor(x), states[i])
                     acts.append(y[0].numpy() if mode is ActionMode.CONTINUOUS else int(y[0].argmax()))
@@ -164,7 +165,7 @@ def _evaluate_group(args) -> list[TourResult]:
                     episodes[i] += 1
                     r.targets_reached += int(info["is_success"][i])
                     r.collisions += int(info["collision"][i])
-            ignore = term | trunc
+            fresh, ignore = ignore, term | trunc
             obs = nobs
     finally:
         env.close()
