@@ -20,7 +20,7 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 def test_help_lists_the_subcommands():
     out = run("--help")
     assert out.returncode == 0
-    for cmd in ("fmu", "bench", "demo"):
+    for cmd in ("fmu", "bench", "demo", "train", "verify"):
         assert cmd in out.stdout
 
 
@@ -62,3 +62,17 @@ def test_demo_writes_a_summary_and_a_trajectory_png(tmp_path):
     assert summary["targets_reached"] + summary["collisions"] + summary["timeouts"] == 3
     png = (tmp_path / "trajectory.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+
+def test_train_runs_as_a_process_and_refuses_bad_requests(tmp_path):
+    out = tmp_path / "run"
+    cp = run("train", "--algo", "ppo", "--arch", "mlp", "--episodes", "4", "--num-envs", "2", "--out", str(out),
+             "--no-verify")
+    assert cp.returncode == 0, cp.stderr
+    assert "ppo (mlp, seed 0): success rate" in cp.stdout and (out / "policy.onnx").exists()
+    again = run("train", "--algo", "ppo", "--arch", "mlp", "--episodes", "4", "--num-envs", "2", "--out", str(out))
+    assert again.returncode == 2 and "pass --resume" in again.stderr and "Traceback" not in again.stderr
+    missing = run("train", "--algo", "per", "--out", str(tmp_path / "none"), "--resume")
+    assert missing.returncode == 2 and "no checkpoint" in missing.stderr
+    bad = run("train", "--algo", "per", "--out", str(tmp_path / "x"), "--episodes", "0")
+    assert bad.returncode == 2 and "must be at least 1" in bad.stderr
