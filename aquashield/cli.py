@@ -65,7 +65,8 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
     cfg = VerifyConfig(Path(args.model), Path(args.spec), args.timeout, args.workers, Method[args.method.upper()],
                        args.max_depth, Path(args.index) if args.index else None,
-                       Path(args.report) if args.report else None, samples=args.samples)
+                       Path(args.report) if args.report else None, samples=args.samples,
+                       state_horizon=args.state_horizon)
     if cfg.timeout_s <= 0:
         raise ValueError(f"--timeout {cfg.timeout_s} must be positive (seconds per property)")
     return main_verify(cfg, args.json)
@@ -210,6 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--samples", type=_non_negative_int, default=20000,
                    help="points sampled in the unknown volume for the violation estimate, decision properties "
                         "only (default: 20000; 0: none)")
+    v.add_argument("--state-horizon", type=_positive_int, default=None,
+                   help="recurrent policies: longest episode in steps, for a bounded-horizon state box when no "
+                        "invariant exists (the AquaDrone scenarios: 600)")
     v.add_argument("--index", help="write the shield index to this file")
     v.add_argument("--report", help="write report.md and violation plots into this folder")
     v.add_argument("--json", action="store_true", help="print one JSON object")

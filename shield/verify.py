@@ -44,6 +44,9 @@ class VerifyConfig:
     metric: bool | None = None
     """Explore the whole box for the violation metric instead of stopping at the first
     counterexample; None = yes for decision properties, no for VNN-LIB."""
+    state_horizon: int | None = None
+    """Longest episode in steps, for the bounded-horizon state box of recurrent policies
+    when no invariant exists (:func:`shield.invariant.state_invariant`)."""
     samples: int = 20000
     """Points sampled in the unknown leaves for the violation estimate (0: none); only
     with the metric."""
@@ -64,7 +67,7 @@ def run_verify(cfg: VerifyConfig, progress: bool = False) -> tuple[list[tuple[Sp
     metric = cfg.metric if cfg.metric is not None else cfg.spec.suffix == ".toml"
     results = []
     for spec in specs:
-        spec, note = extend_with_state_invariant(net, spec)
+        spec, note = extend_with_state_invariant(net, spec, cfg.state_horizon)
         if note:
             notes.append(note)
         if spec.boxes[0][0].size != net.input_size:
@@ -99,7 +102,7 @@ def run_verify(cfg: VerifyConfig, progress: bool = False) -> tuple[list[tuple[Sp
     return results, net, notes
 
 
-def extend_with_state_invariant(net: Network, spec: Spec) -> tuple[Spec, str | None]:
+def extend_with_state_invariant(net: Network, spec: Spec, horizon: int | None = None) -> tuple[Spec, str | None]:
     """For a recurrent policy whose property constrains only the observation, appends a
     sound invariant box of the recurrent state (see :func:`shield.invariant.state_invariant`)."""
     n_obs = spec.boxes[0][0].size
@@ -109,7 +112,7 @@ def extend_with_state_invariant(net: Network, spec: Spec) -> tuple[Spec, str | N
 
     boxes, notes = [], []
     for lo, hi in spec.boxes:
-        slo, shi, note = state_invariant(net, lo, hi)
+        slo, shi, note = state_invariant(net, lo, hi, horizon=horizon)
         boxes.append((np.concatenate([lo, slo]), np.concatenate([hi, shi])))
         notes.append(note)
     return (Spec(spec.name, tuple(boxes), spec.clauses, spec.n_outputs, spec.forbidden_actions),

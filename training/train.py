@@ -426,8 +426,12 @@ class Trainer:
         from shield.verify import VerifyConfig, run_verify
 
         spec = PROPERTIES / ("paper_discrete.toml" if self.cfg.algo.value_based else "paper_continuous.toml")
+        from sim_fmu.nav import CONTROL_PERIOD_S
+        from sim_fmu.scenario import load_scenario
+
+        horizon = round(load_scenario(self.cfg.scenario).episode.time_limit_s / CONTROL_PERIOD_S)
         vc = VerifyConfig(model, spec, self.cfg.verify_timeout_s, self.cfg.workers, index=self.out / "policy.shield",
-                          report=self.out / "report")
+                          report=self.out / "report", state_horizon=horizon)
         results, _, _ = run_verify(vc, progress=self.cfg.progress)
         return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
                  "violation_upper": r.violation_upper,
