@@ -29,7 +29,7 @@ import os
 import subprocess
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from enum import Enum
 from pathlib import Path
 
@@ -440,7 +440,3 @@ class Trainer:
 
 def train(cfg: TrainConfig) -> dict:
     return Trainer(cfg).run()
-
-
-def config_with(cfg: TrainConfig, **changes) -> TrainConfig:
-    return replace(cfg, **changes)
