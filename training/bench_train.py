@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 ALGOS = ("rainbow", "grainbow", "per", "ppo", "gppo", "peppo")
+LABELS = {"rainbow": "Rainbow", "grainbow": "GRainbow", "per": "PER", "ppo": "PPO", "gppo": "GPPO", "peppo": "PEPPO"}
 
 
 @dataclass(frozen=True)
@@ -169,13 +170,14 @@ def _plot(cfg: BenchTrainConfig, curves: dict[str, np.ndarray]) -> Path:
             c = curves[a]
             x = np.arange(1, c.shape[1] + 1)
             m, s = np.nanmean(c, 0), np.nanstd(c, 0)
-            ax.plot(x, 100 * m, label=a.upper() if len(a) <= 5 else a.capitalize())
+            ax.plot(x, 100 * m, label=LABELS[a])
             ax.fill_between(x, 100 * (m - s), 100 * (m + s), alpha=0.2)
         ax.axhline(95, color="grey", lw=0.8, ls="--")
         ax.set_xlabel("episode")
         ax.set_ylabel("success rate, last 100 episodes (%)")
         ax.set_ylim(0, 100)
-        ax.set_title(f"{title}, {cfg.arch}, {len(cfg.seeds)} seeds", fontsize=9)
+        seeds = f"{len(cfg.seeds)} seed" + ("s" if len(cfg.seeds) > 1 else "")
+        ax.set_title(f"{title}, {cfg.arch}, {seeds} (mean and s.d.)", fontsize=9)
         ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     path = cfg.out / "curves.png"
