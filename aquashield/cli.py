@@ -103,7 +103,7 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
     seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip())
     algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
     cfg = BenchTrainConfig(Path(args.out), seeds, args.episodes, algos, args.arch, args.jobs, args.verify_timeout)
-    print(run(cfg, progress=sys.stderr.isatty()))
+    print(run(cfg, progress=sys.stderr.isatty(), summary_only=args.summary_only))
     print(f"curves: {cfg.out / 'curves.png'}; table: {cfg.out / 'table.md'}")
     return 0
 
@@ -170,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--arch", choices=["lstm", "mlp"], default="mlp", help="network of every run (default: mlp)")
     bt.add_argument("--jobs", type=_positive_int, default=2, help="runs at a time (default: 2)")
     bt.add_argument("--verify-timeout", type=float, default=20.0, help="verification seconds per property")
+    bt.add_argument("--summary-only", action="store_true", help="summarise the finished runs in --out, train nothing")
     bt.set_defaults(func=_cmd_bench_train)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")

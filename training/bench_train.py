@@ -127,11 +127,15 @@ def _curve(run: Path, episodes: int) -> np.ndarray:
 
 
 def summarise(cfg: BenchTrainConfig) -> dict:
-    """Reads every run's summary and metrics; writes curves.png, table.md and table.json."""
+    """Reads the finished runs' summaries and metrics; writes curves.png, table.md and
+    table.json. An algorithm with fewer finished seeds than asked is summarised over those
+    (the table's ``runs`` says how many); one with none is left out."""
     table: dict[str, dict] = {}
     curves: dict[str, np.ndarray] = {}
     for a in cfg.algos:
-        runs = [_run_dir(cfg, a, s) for s in cfg.seeds]
+        runs = [_run_dir(cfg, a, s) for s in cfg.seeds if (_run_dir(cfg, a, s) / "summary.json").exists()]
+        if not runs:
+            continue
         sums = [json.loads((r / "summary.json").read_text()) for r in runs]
         curves[a] = np.stack([_curve(r, cfg.episodes) for r in runs])
         final = np.array([s["final_success_rate"] for s in sums])
@@ -146,7 +150,8 @@ def summarise(cfg: BenchTrainConfig) -> dict:
                 v = [p[k] for p in s.get("verification", []) if p[k] is not None]
                 vals.append(float(np.mean(v)) if v else np.nan)
             row[k] = np.array(vals)
-        table[a] = {"runs": len(runs), "reached_95": int(sum(reached)), "censored_95": not all(reached),
+        table[a] = {"runs": len(runs), "seeds": [json.loads((r / "summary.json").read_text())["seed"] for r in runs],
+                    "reached_95": int(sum(reached)), "censored_95": not all(reached),
                     **{k: {"iqm": iqm(v), "ci95": bootstrap_ci(v), "values": v.tolist()} for k, v in row.items()
                        if not np.isnan(v).any()}}
     _plot(cfg, curves)
@@ -176,7 +181,8 @@ def _plot(cfg: BenchTrainConfig, curves: dict[str, np.ndarray]) -> Path:
         ax.set_xlabel("episode")
         ax.set_ylabel("success rate, last 100 episodes (%)")
         ax.set_ylim(0, 100)
-        seeds = f"{len(cfg.seeds)} seed" + ("s" if len(cfg.seeds) > 1 else "")
+        n = sorted({c.shape[0] for a, c in curves.items() if a in names})
+        seeds = "/".join(map(str, n)) + " seed" + ("s" if n != [1] else "")
         ax.set_title(f"{title}, {cfg.arch}, {seeds} (mean and s.d.)", fontsize=9)
         ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
@@ -196,14 +202,15 @@ def _fmt(entry: dict | None, scale: float = 1.0, digits: int = 0, censored: bool
 
 
 def _write_table(cfg: BenchTrainConfig, table: dict) -> None:
-    lines = [f"Budget {cfg.episodes} episodes, network {cfg.arch}, seeds {', '.join(map(str, cfg.seeds))}. "
-             "Interquartile mean over seeds [95 % bootstrap CI].", "",
-             "| algorithm | final success | episodes to 95 % | wall-clock to 95 % | reached 95 % | population share "
-             "| violation (upper bound) | violation (sampled) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [f"Budget {cfg.episodes} episodes, network {cfg.arch}. Interquartile mean over seeds [95 % bootstrap "
+             "CI].", "",
+             "| algorithm | seeds | final success | episodes to 95 % | wall-clock to 95 % | reached 95 % "
+             "| population share | violation (upper bound) | violation (sampled) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for a, t in table.items():
         c = t["censored_95"]
-        lines.append(f"| {a} | {_fmt(t.get('final_success'), 100, 1, unit=' %')} | "
+        seeds = ",".join(map(str, t["seeds"]))
+        lines.append(f"| {LABELS[a]} | {seeds} | {_fmt(t.get('final_success'), 100, 1, unit=' %')} | "
                      f"{_fmt(t.get('episodes_to_95'), censored=c)} | "
                      f"{_fmt(t.get('wall_to_95_s'), 1 / 60, 1, c, ' min')} "
                      f"| {t['reached_95']}/{t['runs']} | {_fmt(t.get('population_share'), 100, 1, unit=' %')} | "
@@ -216,13 +223,15 @@ def _write_table(cfg: BenchTrainConfig, table: dict) -> None:
         os.replace(tmp, cfg.out / name)
 
 
-def run(cfg: BenchTrainConfig, progress: bool = True) -> str:
+def run(cfg: BenchTrainConfig, progress: bool = True, summary_only: bool = False) -> str:
     unknown = sorted(set(cfg.algos) - set(ALGOS))
     if unknown:
         raise ValueError(f"unknown algorithms {unknown}; choose from {', '.join(ALGOS)}")
     if not cfg.seeds:
         raise ValueError("give at least one seed")
     cfg.out.mkdir(parents=True, exist_ok=True)
-    run_all(cfg, progress)
-    summarise(cfg)
+    if not summary_only:
+        run_all(cfg, progress)
+    if not summarise(cfg):
+        raise ValueError(f"{cfg.out}: no finished runs to summarise")
     return (cfg.out / "table.md").read_text()

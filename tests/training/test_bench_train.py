@@ -31,11 +31,11 @@ def test_bench_train_writes_curves_and_table(tmp_path):
            "--episodes", "6", "--algos", "rainbow,ppo", "--verify-timeout", "1"]
     cp = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert cp.returncode == 0, cp.stderr[-2000:]
-    assert "| rainbow |" in cp.stdout and "| ppo |" in cp.stdout
+    assert "| Rainbow | 0 |" in cp.stdout and "| PPO | 0 |" in cp.stdout
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = json.loads((out / "table.json").read_text())
-    assert set(table) == {"rainbow", "ppo"} and table["rainbow"]["runs"] == 1
+    assert set(table) == {"rainbow", "ppo"} and table["rainbow"]["runs"] == 1 and table["ppo"]["seeds"] == [0]
     assert 0.0 <= table["ppo"]["final_success"]["iqm"] <= 1.0
     # A second call reuses the finished runs instead of training again.
     cp = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert cp.returncode == 0 and "| rainbow |" in cp.stdout
+    assert cp.returncode == 0 and "| Rainbow | 0 |" in cp.stdout
