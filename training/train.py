@@ -384,23 +384,16 @@ class Trainer:
 
     def _truncate_metrics(self, episodes: int) -> None:
         """Drops rows written after the checkpoint (the run repeats those episodes)."""
-        path = self.out / "metrics.csv"
-        if not path.exists():
-            return
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
-        kept = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= episodes]
-        text = io.StringIO()
-        csv.writer(text).writerows(kept)
-        _atomic_bytes(path, text.getvalue().encode())
-        pop = self.out / "population.csv"
-        if pop.exists():
-            with open(pop, newline="") as f:
+        for name in ("metrics.csv", "population.csv"):  # both start with the episode number
+            path = self.out / name
+            if not path.exists():
+                continue
+            with open(path, newline="") as f:
                 rows = list(csv.reader(f))
             kept = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= episodes]
             text = io.StringIO()
             csv.writer(text).writerows(kept)
-            _atomic_bytes(pop, text.getvalue().encode())
+            _atomic_bytes(path, text.getvalue().encode())
 
     # -------------------------------------------------------------- finish
     def _finish(self) -> dict:
