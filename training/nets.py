@@ -19,6 +19,7 @@ from __future__ import annotations
 import itertools
 from enum import Enum
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -35,6 +36,14 @@ class Arch(Enum):
 
 
 State = tuple[torch.Tensor, torch.Tensor]
+
+
+def zero_state_where(state: State | None, envs: np.ndarray) -> State | None:
+    """The batch state with the rows of ``envs`` (bool (B,)) zeroed: those episodes start now."""
+    if state is None or not envs.any():
+        return state
+    keep = torch.as_tensor(~envs, dtype=torch.float32)[:, None]
+    return state[0] * keep, state[1] * keep
 
 
 class Body(nn.Module):

@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from sim_fmu.contract import ActionMode
+from training.nets import PolicyNet
 
 
 class Blend(Enum):
@@ -129,7 +130,7 @@ def _evaluate_group(args) -> list[TourResult]:
         net.eval()
         nets.append(net)
     k = len(individuals)
-    mode = ActionMode.CONTINUOUS if nets[0].__class__.__name__ == "PolicyNet" else ActionMode.DISCRETE
+    mode = ActionMode.CONTINUOUS if isinstance(nets[0], PolicyNet) else ActionMode.DISCRETE
     env = AquaticNavVectorEnv(k, sc, mode)
     results = [TourResult(0, 0, 0, [] if keep_transitions else None) for _ in range(k)]
     episodes = np.zeros(k, np.int64)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from training.nets import Arch, PolicyNet, ValueNet
+from training.nets import Arch, PolicyNet, ValueNet, zero_state_where
 
 
 @dataclass(frozen=True)
@@ -60,11 +60,13 @@ def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_value: 
     return adv, adv + values
 
 
-def clipped_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor, clip: float
-                      ) -> torch.Tensor:
-    """PPO's loss to minimise: -mean(min(r A, clip(r, 1-eps, 1+eps) A)), r = exp(new - old)."""
+def clipped_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor, clip: float,
+                      weights: torch.Tensor | None = None) -> torch.Tensor:
+    """PPO's loss to minimise: -mean(min(r A, clip(r, 1-eps, 1+eps) A)), r = exp(new - old);
+    with ``weights`` (summing to 1) a weighted sum instead of the mean."""
     ratio = torch.exp(logp_new - logp_old)
-    return -torch.min(ratio * adv, torch.clamp(ratio, 1.0 - clip, 1.0 + clip) * adv).mean()
+    surr = torch.min(ratio * adv, torch.clamp(ratio, 1.0 - clip, 1.0 + clip) * adv)
+    return -surr.mean() if weights is None else -(weights * surr).sum()
 
 
 class RunningNorm:
@@ -123,9 +125,7 @@ class PPO:
 
     def begin_episodes(self, envs: np.ndarray) -> None:
         self._starts_next = self._starts_next | envs
-        if self.state is not None and envs.any():
-            m = torch.as_tensor(~envs, dtype=torch.float32)[:, None]
-            self.state = (self.state[0] * m, self.state[1] * m)
+        self.state = zero_state_where(self.state, envs)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -206,12 +206,10 @@ class PPO:
     def _step(self, mean, obs, act, logp_old, adv, ret, valid) -> float:
         c = self.cfg
         w = valid / valid.sum().clamp(min=1.0)
-        logp = _log_prob(mean, self.pi.log_std, act)
-        ratio = torch.exp(logp - logp_old)
-        surr = torch.min(ratio * adv, torch.clamp(ratio, 1 - c.clip, 1 + c.clip) * adv)
+        surrogate = clipped_surrogate(_log_prob(mean, self.pi.log_std, act), logp_old, adv, c.clip, w)
         v = self.vf(obs)[0]
         entropy = (self.pi.log_std + 0.5 * np.log(2 * np.pi * np.e)).sum()
-        loss = -(w * surr).sum() + c.vf_coef * (w * (v - ret) ** 2).sum() - c.ent_coef * entropy
+        loss = surrogate + c.vf_coef * (w * (v - ret) ** 2).sum() - c.ent_coef * entropy
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_([*self.pi.parameters(), *self.vf.parameters()], c.max_grad_norm)

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.nn import functional
 
-from training.nets import LSTM_SIZE, N_ACTIONS, Arch, QNet
+from training.nets import LSTM_SIZE, N_ACTIONS, Arch, QNet, zero_state_where
 from training.replay import NStep, PrioritizedReplay, Transition
 
 
@@ -85,9 +85,7 @@ class Rainbow:
     # ------------------------------------------------------------------ acting
     def begin_episodes(self, envs: np.ndarray) -> None:
         """Zeroes the recurrent state of the environments whose episode starts now."""
-        if self.state is not None and envs.any():
-            m = torch.as_tensor(~envs, dtype=torch.float32)[:, None]
-            self.state = (self.state[0] * m, self.state[1] * m)
+        self.state = zero_state_where(self.state, envs)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
