@@ -132,6 +132,58 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _window(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a START:END window in seconds, e.g. 20:30") from None
+    if not 0 <= a < b:
+        raise argparse.ArgumentTypeError(f"window {text!r} needs 0 <= START < END")
+    return a, b
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, _sep, value = text.partition("=")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE, e.g. MAV_GCS_SYSID=42") from None
+
+
+def _cmd_sitl(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from sim_fmu.scenario import load_scenario
+    from sim_fmu.sitl.params import ParamError
+    from sim_fmu.sitl.server import SitlConfig, run_sitl
+
+    scenario = load_scenario(args.scenario)
+    f = scenario.faults
+    changes = {k: v for k, v in (("packet_loss", args.loss), ("delay_s", args.delay), ("jitter_s", args.jitter),
+                                 ("lidar_bias_m", args.lidar_bias)) if v is not None}
+    if args.gps_dropout:
+        changes["gps_dropouts"] = tuple(args.gps_dropout)
+    if args.lidar_dropout:
+        changes["lidar_dropouts"] = tuple(args.lidar_dropout)
+    if args.gps_bias is not None:
+        changes["gps_bias_north_m"], changes["gps_bias_east_m"] = args.gps_bias
+    if args.ardupilot_json:
+        from sim_fmu.sitl.json_backend import JsonBackendConfig, run_json_backend
+
+        run_json_backend(JsonBackendConfig(scenario, args.json_port, args.seed, args.duration))
+        return 0
+    cfg = SitlConfig(scenario=scenario, mavlink=args.mavlink, speed=args.speed, seed=args.seed, sysid=args.sysid,
+                     params=dict(args.param or []), faults=dataclasses.replace(f, **changes),
+                     tlog=None if args.tlog == "" else Path(args.tlog), duration_s=args.duration,
+                     status_every_s=args.status_every, status_file=Path(args.status_file) if args.status_file else None,
+                     lockstep_timeout_s=args.lockstep_timeout)
+    try:
+        run_sitl(cfg)
+    except ParamError as e:
+        raise ValueError(f"--param: {e}") from None
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aquashield", description="Safe deployment of deep-RL policies on aquatic drones.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -219,6 +271,38 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--report", help="write report.md and violation plots into this folder")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=_cmd_verify)
+
+    st = sub.add_parser("sitl", help="serve the FMU boat as a MAVLink 2 vehicle (ArduPilot Rover boat conventions)",
+                        description="Software in the loop: the FMU boat behind MAVLink 2 (ardupilotmega dialect), "
+                        "as an ArduPilot Rover boat with skid steering (RC1 left, RC3 right paddle).")
+    st.add_argument("--scenario", default="evaluation", help="scenario name or TOML path (default: evaluation)")
+    st.add_argument("--mavlink", default="udpout:127.0.0.1:14550",
+                    help="pymavlink connection URL (default: udpout:127.0.0.1:14550; also udpin:, tcpin:)")
+    st.add_argument("--speed", default="realtime", help="realtime, a factor such as 5, or lockstep (TIMESYNC)")
+    st.add_argument("--seed", type=int, default=0, help="seed of the sea, sensor noise and faults (default: 0)")
+    st.add_argument("--sysid", type=int, default=1, help="MAVLink system id of the vehicle (default: 1)")
+    st.add_argument("--param", type=_param, action="append", metavar="NAME=VALUE",
+                    help="parameter at start-up, e.g. MAV_GCS_SYSID=42 (repeatable)")
+    st.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    st.add_argument("--tlog", default="sitl.tlog", help="telemetry log path (default: sitl.tlog; '' = none)")
+    st.add_argument("--status-every", type=float, default=5.0, help="wall seconds between status lines")
+    st.add_argument("--status-file", default=None, help="also write the status as JSON to this file")
+    st.add_argument("--lockstep-timeout", type=float, default=30.0,
+                    help="lock-step: stop after this many wall seconds without an answer (0 = wait forever)")
+    st.add_argument("--loss", type=float, default=None, help="fault: packet loss probability per packet")
+    st.add_argument("--delay", type=float, default=None, help="fault: extra packet latency (s)")
+    st.add_argument("--jitter", type=float, default=None, help="fault: uniform extra latency up to this (s)")
+    st.add_argument("--gps-dropout", type=_window, action="append", metavar="START:END",
+                    help="fault: no GPS fix in this window of simulated seconds (repeatable)")
+    st.add_argument("--lidar-dropout", type=_window, action="append", metavar="START:END",
+                    help="fault: no lidar in this window (repeatable)")
+    st.add_argument("--gps-bias", type=float, nargs=2, metavar=("NORTH_M", "EAST_M"), default=None,
+                    help="fault: constant GPS position error")
+    st.add_argument("--lidar-bias", type=float, default=None, help="fault: constant lidar range error (m)")
+    st.add_argument("--ardupilot-json", action="store_true",
+                    help="serve the boat as ArduPilot SITL's JSON physics backend instead (servo packets on UDP)")
+    st.add_argument("--json-port", type=int, default=9002, help="UDP port of the JSON backend (default: 9002)")
+    st.set_defaults(func=_cmd_sitl)
 
     d = sub.add_parser("demo", help="run a simulated tour and write a trajectory plot")
     d.add_argument("--scenario", default="evaluation", help="scenario name or TOML path (default: evaluation)")

@@ -177,6 +177,38 @@ class Sensors:
 
 
 @dataclass(frozen=True)
+class Faults:
+    """Faults the SITL injects (``aquashield sitl``); the training environments ignore them."""
+
+    packet_loss: float = 0.0
+    """Probability that a MAVLink packet is dropped, in each direction."""
+    delay_s: float = 0.0
+    """Extra latency of every packet, in each direction (simulated time)."""
+    jitter_s: float = 0.0
+    """Uniform random extra latency in [0, jitter_s] on top of ``delay_s``."""
+    gps_dropouts: tuple[tuple[float, float], ...] = ()
+    """[start_s, end_s] windows of simulated time without a GPS fix."""
+    lidar_dropouts: tuple[tuple[float, float], ...] = ()
+    """[start_s, end_s] windows in which the lidar sends nothing."""
+    gps_bias_north_m: float = 0.0
+    """Constant GPS position error, north."""
+    gps_bias_east_m: float = 0.0
+    """Constant GPS position error, east."""
+    lidar_bias_m: float = 0.0
+    """Constant error added to every lidar range (clipped to [0, range])."""
+
+    def validate(self, where: str) -> None:
+        if not 0.0 <= self.packet_loss < 1.0:
+            raise ScenarioError(f"{where}: faults.packet_loss = {self.packet_loss} must be in [0, 1)")
+        if self.delay_s < 0 or self.jitter_s < 0:
+            raise ScenarioError(f"{where}: faults.delay_s and faults.jitter_s must be >= 0")
+        for key in ("gps_dropouts", "lidar_dropouts"):
+            for a, b in getattr(self, key):
+                if not 0 <= a < b:
+                    raise ScenarioError(f"{where}: faults.{key} window [{a}, {b}] must have 0 <= start < end")
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     """Short name."""
@@ -194,6 +226,7 @@ class Scenario:
     sea: Sea = field(default_factory=Sea)
     current: Current = field(default_factory=Current)
     sensors: Sensors = field(default_factory=Sensors)
+    faults: Faults = field(default_factory=Faults)
     solver_step_s: float = 0.05
     """Internal integration step of the FMU."""
     distance_max_m: float | None = None
@@ -307,7 +340,8 @@ def _build(cls: type, data: Any, where: str) -> Any:
 
 
 _NESTED = {"Arena": Arena, "Start": Start, "Targets": Targets, "Episode": Episode, "Reward": Reward,
-           "Sea": Sea, "Current": Current, "Sensors": Sensors}
+           "Sea": Sea, "Current": Current, "Sensors": Sensors,
+           "Faults": Faults}
 
 
 def _convert(ftype: str, value: Any, where: str) -> Any:
@@ -387,6 +421,7 @@ def _validate(s: Scenario, where: str) -> None:
             raise ScenarioError(f"{where}: start.poses[{i}] = ({n}, {e}) leaves the hull touching an obstacle")
     if s.episode.time_limit_s <= 0:
         raise ScenarioError(f"{where}: episode.time_limit_s must be positive")
+    s.faults.validate(where)
 
 
 def load_scenario(spec: str | Path | Scenario) -> Scenario:
