@@ -158,8 +158,12 @@ class Link:
             mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         good = []
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
+            kind = m.get_type()
+            if kind == "BAD_DATA":
                 self._classify_bad(m)
+                continue
+            if kind.startswith("UNKNOWN_"):  # a well-formed frame with an id the dialect lacks
+                self.stats.unknown_id += 1
                 continue
             self.stats.rx_packets += 1
             if self.tlog is not None:

@@ -126,6 +126,7 @@ class Sitl:
         self._last_fix = -1.0
         self._stop = False
         self._awaiting: int | None = None  # lock-step: ts1 of the TIMESYNC awaiting its answer
+        self._deferred: list = []  # lock-step: messages that arrived after the answer
         self._upload: dict | None = None
         self.peers: dict[tuple[int, int], float] = {}
         self.texts: list[str] = []
@@ -560,9 +561,10 @@ class Sitl:
         for m in msgs:
             self.handle(m)
 
-    def step_frame(self) -> None:
-        """Handles arrived messages, advances one frame, sends what is due."""
-        self._handle_all(self.link.poll(self.time_s))
+    def step_frame(self, poll: bool = True) -> None:
+        """Handles arrived messages (unless lock-step did), advances one frame, sends what is due."""
+        if poll:
+            self._handle_all(self.link.poll(self.time_s))
         self._check_upload_timeout()
         ev = self.vehicle.step()
         self.frame += 1
@@ -584,8 +586,14 @@ class Sitl:
         self.send(self.mav.timesync_encode(0, ts1))
         asked = start = time.monotonic()
         while self._awaiting is not None and not self._stop:
-            for m in self.link.poll(self.time_s, timeout_s=0.05):
+            # Messages are taken in arrival order up to the answer; what came after it
+            # belongs to the next frame.
+            queue, self._deferred = self._deferred + self.link.poll(self.time_s, timeout_s=0.05), []
+            for i, m in enumerate(queue):
                 self.handle(m)
+                if self._awaiting is None:
+                    self._deferred = queue[i + 1:]
+                    break
             now = time.monotonic()
             if self._awaiting is not None and now - asked > 1.0:
                 self.send(self.mav.timesync_encode(0, ts1))  # the controller may have joined late
@@ -619,7 +627,7 @@ class Sitl:
                 if lockstep:
                     if not self._await_answer():
                         break
-                    self.step_frame()
+                    self.step_frame(poll=False)
                 else:
                     self.step_frame()
                     due = self.t0_wall + self.frame * FRAME_S / factor
