@@ -108,6 +108,13 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_sitl(args: argparse.Namespace) -> int:
+    from sim_fmu.sitl.bench import run_sitl_bench
+
+    print(run_sitl_bench(args.seconds, args.scenario).table())
+    return 0
+
+
 def _cmd_bench_verify(args: argparse.Namespace) -> int:
     from shield.bab import Method
     from shield.bench_verify import run
@@ -224,6 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--verify-timeout", type=float, default=20.0, help="verification seconds per property")
     bt.add_argument("--summary-only", action="store_true", help="summarise the finished runs in --out, train nothing")
     bt.set_defaults(func=_cmd_bench_train)
+    bs = bsub.add_parser("sitl", help="lock-step SITL speed with a trivial controller (simulated s per wall s)")
+    bs.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (default: 60)")
+    bs.add_argument("--scenario", default="evaluation", help="scenario (default: evaluation)")
+    bs.set_defaults(func=_cmd_bench_sitl)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import socket
 import struct
 import sys
@@ -87,6 +88,11 @@ class JsonBackend:
         self.frames = 0
         self._state: bytes = b""
         self._prev_vel = np.zeros(2)
+        self._stop = False
+
+    def stop(self, *_args) -> None:
+        """Makes :meth:`serve` return within half a second."""
+        self._stop = True
 
     @property
     def address(self) -> tuple[str, int]:
@@ -148,7 +154,7 @@ class JsonBackend:
         print(f"json backend: waiting for ArduPilot servo packets on UDP {self.address[0]}:{self.address[1]}",
               flush=True)
         start = time.monotonic()
-        while True:
+        while not self._stop:
             if self.cfg.duration_s is not None and self.fmu is not None and \
                     self.fmu.time_s - self._t0 >= self.cfg.duration_s:
                 break
@@ -170,6 +176,7 @@ class JsonBackend:
 
 def run_json_backend(cfg: JsonBackendConfig) -> None:
     backend = JsonBackend(cfg)
+    signal.signal(signal.SIGTERM, backend.stop)
     try:
         backend.serve()
     except KeyboardInterrupt:

@@ -449,7 +449,7 @@ class Sitl:
             present = (s.MAV_SYS_STATUS_SENSOR_3D_GYRO | s.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | s.MAV_SYS_STATUS_SENSOR_3D_MAG | s.MAV_SYS_STATUS_SENSOR_GPS
                        | s.MAV_SYS_STATUS_SENSOR_PROXIMITY | s.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-            health = present
+            health = present | s.MAV_SYS_STATUS_GEOFENCE  # as ArduPilot: the fence bit is healthy = no breach
             if v.gps_down():
                 health &= ~s.MAV_SYS_STATUS_SENSOR_GPS
             if v.lidar_down():

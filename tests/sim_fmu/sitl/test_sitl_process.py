@@ -1,0 +1,45 @@
+"""``aquashield sitl`` as a process: arguments, refusals, clean shutdown on SIGTERM."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from aquashield.cli import main
+
+from .conftest import free_udp_port
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--speed", "fast"], "speed='fast'"),
+    (["--param", "BOGUS=1"], "unknown parameter 'BOGUS'"),
+    (["--param", "WP_RADIUS=-1"], "WP_RADIUS = -1.0 is outside"),
+    (["--loss", "1.5"], "packet_loss = 1.5"),
+    (["--mavlink", "nonsense:foo"], "nonsense:foo"),
+])
+def test_bad_arguments_exit_2_with_a_message(argv, message, capsys, tmp_path):
+    assert main(["sitl", "--duration", "1", "--tlog", str(tmp_path / "x.tlog"), *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_window_argument_is_checked(capsys):
+    with pytest.raises(SystemExit):
+        main(["sitl", "--gps-dropout", "5:2"])
+    assert "START < END" in capsys.readouterr().err
+
+
+def test_sigterm_stops_cleanly_with_a_final_status(tmp_path):
+    port = free_udp_port()
+    p = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--mavlink", f"udpout:127.0.0.1:{port}",
+                          "--tlog", str(tmp_path / "s.tlog"), "--status-every", "0"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=20)
+    assert p.returncode == 0, err
+    assert "(final)" in out and "mode=MANUAL" in out
+    assert (tmp_path / "s.tlog").stat().st_size > 0
