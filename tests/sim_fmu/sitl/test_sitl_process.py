@@ -43,3 +43,13 @@ def test_sigterm_stops_cleanly_with_a_final_status(tmp_path):
     assert p.returncode == 0, err
     assert "(final)" in out and "mode=MANUAL" in out
     assert (tmp_path / "s.tlog").stat().st_size > 0
+
+
+def test_docs_list_every_parameter():
+    from pathlib import Path
+
+    from sim_fmu.sitl.params import PARAMS
+
+    text = (Path(__file__).resolve().parents[3] / "docs" / "sitl.md").read_text()
+    missing = [p.name for p in PARAMS if p.name not in text]
+    assert not missing, f"docs/sitl.md does not document {missing}"
