@@ -5,9 +5,9 @@ truncated packet, counted and discarded, so they cannot corrupt the next datagra
 Every malformed input (garbage, wrong CRC, unknown message id, truncated) is counted
 in :class:`LinkStats`; nothing raises. Injected faults (loss, delay, jitter) act on
 whole packets in both directions, timed in simulated seconds so that lock-step runs
-stay reproducible. The ``.tlog`` holds every packet sent and every valid packet
-received, each behind its 8-byte big-endian microsecond UNIX timestamp (the format
-MAVProxy writes and ``mavlogdump.py`` reads).
+stay reproducible; TIMESYNC, the lock-step clock, is exempt. The ``.tlog`` holds
+every packet sent and every valid packet received, each behind its 8-byte big-endian
+microsecond UNIX timestamp (the format MAVProxy writes and ``mavlogdump.py`` reads).
 """
 
 from __future__ import annotations
@@ -101,12 +101,16 @@ class Link:
         f = self.faults
         return f.delay_s + (self.rng.uniform(0.0, f.jitter_s) if f.jitter_s > 0 else 0.0)
 
-    def send(self, msg, now_s: float) -> None:
-        """Encodes and sends (or queues, under delay faults) one message at simulated time ``now_s``."""
+    def send(self, msg, now_s: float, exempt: bool = False) -> None:
+        """Encodes and sends (or queues, under delay faults) one message at simulated time ``now_s``;
+        ``exempt`` messages (the lock-step clock) bypass the injected faults."""
         buf = msg.pack(self.conn.mav)
         self.conn.mav.seq = (self.conn.mav.seq + 1) % 256
         self.conn.mav.total_packets_sent += 1
         self.conn.mav.total_bytes_sent += len(buf)
+        if exempt:
+            self._write(buf)
+            return
         if self.faults.packet_loss and self.rng.random() < self.faults.packet_loss:
             self.stats.lost_tx += 1
             return
@@ -185,6 +189,10 @@ class Link:
             if not got:
                 break
             for m in got:
+                if m.get_type() == "TIMESYNC":  # the lock-step clock is exempt from injected faults
+                    self._n += 1
+                    heapq.heappush(self._in, (now_s, self._n, m))
+                    continue
                 if self.faults.packet_loss and self.rng.random() < self.faults.packet_loss:
                     self.stats.lost_rx += 1
                     continue

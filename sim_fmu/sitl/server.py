@@ -262,7 +262,7 @@ class Sitl:
 
     def _on_timesync(self, m) -> None:
         if m.tc1 == 0:  # a peer's request: answer with our clock
-            self.send(self.mav.timesync_encode(time.monotonic_ns(), m.ts1))
+            self.link.send(self.mav.timesync_encode(time.monotonic_ns(), m.ts1), self.time_s, exempt=True)
         elif self._awaiting is not None and m.ts1 == self._awaiting:
             self._awaiting = None
 
@@ -583,7 +583,7 @@ class Sitl:
         """Lock-step: sends TIMESYNC for this frame and waits for its answer."""
         ts1 = self.frame * 100_000_000
         self._awaiting = ts1
-        self.send(self.mav.timesync_encode(0, ts1))
+        self.link.send(self.mav.timesync_encode(0, ts1), self.time_s, exempt=True)
         asked = start = time.monotonic()
         while self._awaiting is not None and not self._stop:
             # Messages are taken in arrival order up to the answer; what came after it
@@ -596,7 +596,8 @@ class Sitl:
                     break
             now = time.monotonic()
             if self._awaiting is not None and now - asked > 1.0:
-                self.send(self.mav.timesync_encode(0, ts1))  # the controller may have joined late
+                # the controller may have joined late
+                self.link.send(self.mav.timesync_encode(0, ts1), self.time_s, exempt=True)
                 asked = now
             if self.cfg.lockstep_timeout_s and now - start > self.cfg.lockstep_timeout_s:
                 print(f"sitl: lock-step: no TIMESYNC answer for {self.cfg.lockstep_timeout_s:g} s "

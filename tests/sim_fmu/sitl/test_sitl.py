@@ -301,3 +301,55 @@ def test_bad_configuration_is_refused():
         SitlConfig(speed="fast").validate()
     with pytest.raises(ValueError, match="sysid"):
         SitlConfig(sysid=0).validate()
+
+
+def test_do_reposition_by_command_int_sails_there_in_guided(sitl_factory):
+    run, client = sitl_factory()
+    v = run.sitl.vehicle
+    client.wait("HEARTBEAT")
+    _arm(client)
+    n, e = v.position
+    h = v.out("heading")
+    goal = (n + 8 * math.cos(h), e + 8 * math.sin(h))
+    lat, lon = v.geodetic(*goal)
+    client.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                                round(lat * 1e7), round(lon * 1e7), 0)
+    assert client.wait("COMMAND_ACK", advance=False).result == mavlink.MAV_RESULT_ACCEPTED
+    closest = []
+    client.on_frame = lambda _m: closest.append(math.hypot(v.position[0] - goal[0], v.position[1] - goal[1]))
+    client.run_frames(150)
+    assert v.mode is Mode.GUIDED
+    assert min(closest) <= run.sitl.params["WP_RADIUS"]
+
+
+def test_injected_delay_holds_packets_back_in_simulated_time(sitl_factory):
+    run, client = sitl_factory(faults=Faults(delay_s=0.5))
+    client.wait("HEARTBEAT")
+    frame = client.frames
+    client.mav.param_request_read_send(1, 1, b"WP_SPEED", -1)
+    client.wait("PARAM_VALUE")
+    # 0.5 s in, 0.5 s out: about ten frames pass before the answer arrives.
+    assert client.frames - frame >= 9
+
+
+def test_tcpin_url_serves_a_tcp_client(tmp_path):
+    import threading
+
+    from sim_fmu.sitl.server import Sitl, SitlConfig
+
+    from .conftest import free_udp_port
+
+    port = free_udp_port()
+    sitl = Sitl(SitlConfig(mavlink=f"tcpin:127.0.0.1:{port}", speed="10", tlog=None, status_every_s=0))
+    t = threading.Thread(target=sitl.run, daemon=True)
+    t.start()
+    try:
+        client = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, dialect="ardupilotmega")
+        assert client.wait_heartbeat(timeout=10).type == mavlink.MAV_TYPE_SURFACE_BOAT
+        client.mav.param_request_read_send(1, 1, b"WP_RADIUS", -1)
+        assert client.recv_match(type="PARAM_VALUE", blocking=True, timeout=5).param_value == 2.0
+        client.close()
+    finally:
+        sitl.stop()
+        t.join(timeout=10)
+        sitl.close()
