@@ -21,11 +21,10 @@ import numpy as np
 
 from sim_fmu.contract import wrap_pi
 from sim_fmu.fmu import ALL_OUTPUTS, BatchFmu, ResetRequest
+from sim_fmu.geodesy import geodetic_to_ned, ned_to_geodetic
 from sim_fmu.nav import CONTROL_PERIOD_S
 from sim_fmu.scenario import Faults, Scenario
 from sim_fmu.sitl.params import ParamStore
-
-EARTH_RADIUS_M = 6_378_137.0
 
 
 class Mode(IntEnum):
@@ -98,17 +97,11 @@ class Vehicle:
 
     def geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
         """Latitude and longitude (deg) of a local NED point (flat-earth, as the FMU's GPS)."""
-        lat0, lon0 = self.origin
-        lat = lat0 + math.degrees(north_m / EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        return lat, lon
+        return ned_to_geodetic(north_m, east_m, *self.origin)
 
     def local(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         """The inverse of :meth:`geodetic`."""
-        lat0, lon0 = self.origin
-        north = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
-        east = math.radians(lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
-        return north, east
+        return geodetic_to_ned(lat_deg, lon_deg, *self.origin)
 
     @property
     def position(self) -> tuple[float, float]:
