@@ -131,6 +131,15 @@ def _cmd_bench_index(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from runtime.daemon import RuntimeConfig, run_daemon
+
+    cfg = RuntimeConfig.load(args.config, sysid=args.sysid)
+    s = run_daemon(args.mavlink, args.policy, args.shield, cfg, mission=args.mission, signing_key=args.signing_key,
+                   log_dir=args.log_dir, lockstep=args.lockstep, duration_s=args.duration)
+    return 0 if not s["failsafe_events"] or s["control_cycles"] else 1
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from sim_fmu.demo import run_demo
 
@@ -161,6 +170,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     import dataclasses
 
     from sim_fmu.scenario import load_scenario
+    from sim_fmu.sitl.link import load_signing_key
     from sim_fmu.sitl.params import ParamError
     from sim_fmu.sitl.server import SitlConfig, run_sitl
 
@@ -183,7 +193,8 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                      params=dict(args.param or []), faults=dataclasses.replace(f, **changes),
                      tlog=None if args.tlog == "" else Path(args.tlog), duration_s=args.duration,
                      status_every_s=args.status_every, status_file=Path(args.status_file) if args.status_file else None,
-                     lockstep_timeout_s=args.lockstep_timeout)
+                     lockstep_timeout_s=args.lockstep_timeout,
+                     signing_key=load_signing_key(args.signing_key) if args.signing_key else None)
     try:
         run_sitl(cfg)
     except ParamError as e:
@@ -310,10 +321,28 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--gps-bias", type=float, nargs=2, metavar=("NORTH_M", "EAST_M"), default=None,
                     help="fault: constant GPS position error")
     st.add_argument("--lidar-bias", type=float, default=None, help="fault: constant lidar range error (m)")
+    st.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (32 bytes or 64 hex digits)")
     st.add_argument("--ardupilot-json", action="store_true",
                     help="serve the boat as ArduPilot SITL's JSON physics backend instead (servo packets on UDP)")
     st.add_argument("--json-port", type=int, default=9002, help="UDP port of the JSON backend (default: 9002)")
     st.set_defaults(func=_cmd_sitl)
+
+    r = sub.add_parser("run", help="the onboard daemon: MAVLink sensors in, shielded ONNX policy, motor commands out",
+                       description="Runs until SIGINT/SIGTERM (or --duration). Identifies as a companion computer; "
+                       "the vehicle's MAV_GCS_SYSID must equal --sysid for its RC overrides to be acted on.")
+    r.add_argument("--mavlink", default="udpin:0.0.0.0:14550", help="pymavlink URL (default: udpin:0.0.0.0:14550)")
+    r.add_argument("--policy", required=True, help="policy ONNX file (the training contract)")
+    r.add_argument("--shield", default=None, help="shield index of that policy (omit to run unshielded)")
+    r.add_argument("--mission", default=None, help="targets file (TOML/JSON: targets = [[lat, lon], ...]); "
+                   "default: the vehicle's mission")
+    r.add_argument("--config", default=None, help="TOML with RuntimeConfig keys (ages, PWM table, ids, ...)")
+    r.add_argument("--sysid", type=int, default=None, help="this computer's system id (default 245)")
+    r.add_argument("--signing-key", default=None, help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
+    r.add_argument("--log-dir", default="runtime_logs", help="tlog, decisions.jsonl, summary.json (default: "
+                   "runtime_logs)")
+    r.add_argument("--lockstep", action="store_true", help="one cycle per TIMESYNC of a lock-step SITL")
+    r.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    r.set_defaults(func=_cmd_run)
 
     d = sub.add_parser("demo", help="run a simulated tour and write a trajectory plot")
     d.add_argument("--scenario", default="evaluation", help="scenario name or TOML path (default: evaluation)")
@@ -345,6 +374,7 @@ def _non_negative_int(text: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from runtime.policy import PolicyError
     from shield.index import IndexFileError
     from shield.network import NetworkError
     from shield.spec import SpecError
@@ -356,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ScenarioError, FmuError, BuildError, NetworkError, SpecError, IndexFileError, TrainError, ExportError,
-            ValueError, FileNotFoundError) as e:
+            PolicyError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -52,14 +52,16 @@ def _lstm_onnx_weights(lstm: torch.nn.LSTM) -> tuple[np.ndarray, np.ndarray, np.
     return w, r, b
 
 
-def policy_metadata(net: QNet | PolicyNet, algo: str, seed: int, commit: str, extra: dict | None = None
-                    ) -> dict[str, str]:
+def policy_metadata(net: QNet | PolicyNet, algo: str, seed: int, commit: str, extra: dict | None = None,
+                    scales: dict[str, float] | None = None) -> dict[str, str]:
+    """``scales``: the observation's normalisers in metres (``lidar_range_m``, ``distance_max_m``)
+    of the scenario trained on, which the onboard runtime needs to build the observation."""
     discrete = isinstance(net, QNet)
     meta = {
         "aquashield.observation": json.dumps({
             "size": N_OBS, "layout": "lidar[0..14] left to right / range, target distance / arena diagonal, "
                                      "target bearing / pi (positive to starboard)",
-            "low": OBS_LOW.tolist(), "high": OBS_HIGH.tolist()}),
+            "low": OBS_LOW.tolist(), "high": OBS_HIGH.tolist(), **(scales or {})}),
         "aquashield.action": json.dumps(
             {"kind": "discrete", "output": "q", "rule": "argmax",
              "motor_table": DISCRETE_MOTOR_TABLE.tolist()} if discrete else

@@ -304,7 +304,11 @@ class Trainer:
 
     # --------------------------------------------------------- best and export
     def _metadata(self, extra: dict | None = None) -> dict[str, str]:
-        return policy_metadata(self.agent.policy, self.cfg.algo.value, self.cfg.seed, self.commit, extra)
+        from sim_fmu.scenario import load_scenario
+
+        sc = load_scenario(self.cfg.scenario)
+        scales = {"lidar_range_m": sc.sensors.lidar_range_m, "distance_max_m": sc.distance_normaliser_m}
+        return policy_metadata(self.agent.policy, self.cfg.algo.value, self.cfg.seed, self.commit, extra, scales)
 
     def _export(self, path: Path, extra: dict | None = None) -> Path:
         norm = None if self.cfg.algo.value_based else self.agent.obs_normaliser()

@@ -34,6 +34,7 @@ class LinkStats:
     rx_packets: int = 0
     tx_packets: int = 0
     bad_crc: int = 0
+    bad_signature: int = 0
     bad_data: int = 0
     unknown_id: int = 0
     truncated: int = 0
@@ -45,10 +46,31 @@ class LinkStats:
 
     @property
     def rejected(self) -> int:
-        return self.bad_crc + self.bad_data + self.unknown_id + self.truncated + self.wrong_target + self.unauthorised
+        return (self.bad_crc + self.bad_signature + self.bad_data + self.unknown_id + self.truncated
+                + self.wrong_target + self.unauthorised)
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """A 32-byte MAVLink 2 signing key: a file of 32 raw bytes or 64 hex digits."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"signing key {path} does not exist") from None
+    if len(data) == 32:
+        return data
+    text = data.decode(errors="replace").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ValueError(f"signing key {path} holds {len(data)} bytes; it must be 32 raw bytes or 64 hex digits "
+                         "(e.g. `python -c \"import os; print(os.urandom(32).hex())\" > key.hex`)")
+    return key
 
 
 class TlogWriter:
@@ -74,7 +96,7 @@ class Link:
     """A MAVLink endpoint on a pymavlink connection URL (``udpout:``, ``udpin:``, ``tcpin:`` ...)."""
 
     def __init__(self, url: str, sysid: int, compid: int, faults: Faults, seed: int,
-                 tlog: Path | None = None):
+                 tlog: Path | None = None, signing_key: bytes | None = None):
         try:
             self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
                                                    dialect="ardupilotmega", robust_parsing=True)
@@ -82,6 +104,8 @@ class Link:
             raise ValueError(f"cannot open MAVLink connection {url!r} ({e}); use e.g. udpout:127.0.0.1:14550, "
                              "udpin:0.0.0.0:14550 or tcpin:127.0.0.1:5760") from None
         self.conn.mav.robust_parsing = True
+        if signing_key is not None:  # MAVLink 2 signing: sign everything, accept only good signatures
+            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *_: False)
         self.datagrams = url.startswith(("udp", "udpin", "udpout", "udpbcast"))
         self.faults = faults
         self.rng = np.random.default_rng([seed, 0x4D41])
@@ -137,6 +161,8 @@ class Link:
         reason = str(getattr(m, "reason", ""))
         if "CRC" in reason:
             self.stats.bad_crc += 1
+        elif "signature" in reason:
+            self.stats.bad_signature += 1
         elif "unknown MAVLink message ID" in reason:
             self.stats.unknown_id += 1
         else:

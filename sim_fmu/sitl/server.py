@@ -75,6 +75,8 @@ class SitlConfig:
     """Also write the status as JSON here (atomically) at every status line."""
     lockstep_timeout_s: float = 30.0
     """Lock-step: give up (and stop) after this long without an answer; 0 = wait forever."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key (32 bytes): sign all output, drop unsigned or badly signed input."""
 
     def validate(self) -> None:
         if self.speed != "lockstep" and self.speed != "realtime":
@@ -118,7 +120,8 @@ class Sitl:
         self.params = ParamStore(params)
         self.sysid = cfg.sysid
         self.vehicle = Vehicle(self.scenario, self.params, cfg.seed, _start_pose(self.scenario, cfg.seed), faults)
-        self.link = Link(cfg.mavlink, cfg.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, faults, cfg.seed, cfg.tlog)
+        self.link = Link(cfg.mavlink, cfg.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, faults, cfg.seed, cfg.tlog,
+                         cfg.signing_key)
         self.mav = self.link.conn.mav
         self.frame = 0
         self._every = {name: max(1, round(FRAMES_PER_S / hz)) for name, hz in _DEFAULT_HZ.items()}
@@ -547,7 +550,8 @@ class Sitl:
         st = s["link"]
         print(f"sitl t={s['time_s']:.1f}s mode={s['mode']} armed={'yes' if s['armed'] else 'no'} "
               f"pos=({s['north_m']:.1f},{s['east_m']:.1f}) rx={st['rx_packets']} tx={st['tx_packets']} "
-              f"rejected: crc={st['bad_crc']} garbage={st['bad_data']} unknown_id={st['unknown_id']} "
+              f"rejected: crc={st['bad_crc']} signature={st['bad_signature']} garbage={st['bad_data']} "
+              f"unknown_id={st['unknown_id']} "
               f"truncated={st['truncated']} wrong_target={st['wrong_target']} "
               f"unauthorised={st['unauthorised']} unsupported={st['unsupported']}"
               + (" (final)" if final else ""), flush=True)

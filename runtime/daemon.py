@@ -1,0 +1,577 @@
+"""``aquashield run``: the onboard daemon. MAVLink in, filtered state, ONNX policy, shield, motors out.
+
+One control cycle every 0.1 s (or, with ``lockstep``, one per TIMESYNC request of a
+lock-step SITL, answered after the cycle's motor command):
+
+1. take the packets that arrived: sensor readings go to the Kalman filter and the lidar
+   buffer, targets and vehicle state are updated;
+2. check health: GPS, compass and lidar younger than their limits, the vehicle's heartbeat
+   alive, the filter initialised, no missed-deadline streak. Unhealthy: motors to zero
+   (trim PWM), HOLD requested once, reason logged; control resumes (MANUAL requested) only
+   after ``resume_after`` healthy cycles;
+3. build the observation with the contract's own code (``sim_fmu.contract``) from the
+   filtered pose, the target and the latest lidar scan; its uncertainty box from the
+   filter's covariance;
+4. run the policy; let the shield replace a forbidden action;
+5. send RC_CHANNELS_OVERRIDE (RC1 left, RC3 right paddle; PWM table in the config) and
+   write the decision-log line.
+
+Targets come from ``--mission`` (TOML/JSON list of lat/lon), else from the vehicle's
+mission (downloaded with the mission protocol; item 0 is home), and are replaced live by
+DO_REPOSITION or SET_POSITION_TARGET_GLOBAL_INT. A reached target is reported with
+MISSION_ITEM_REACHED and resets the policy's recurrent state.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
+from runtime.guard import ShieldGuard
+from runtime.link import RuntimeLink, load_signing_key, mavlink
+from runtime.policy import Policy
+from sim_fmu.contract import N_RAYS, build_observation, target_geometry
+from sim_fmu.geodesy import geodetic_to_ned
+
+MANUAL, HOLD = 0, 4
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Daemon settings; ``--config FILE`` (TOML, keys as below) overrides the defaults."""
+
+    sysid: int = 245
+    """This computer's MAVLink system id; the vehicle's MAV_GCS_SYSID must equal it."""
+    vehicle_sysid: int = 1
+    """The autopilot's system id."""
+    gcs_sysids: tuple[int, ...] = (255,)
+    """Ground stations whose target commands are accepted."""
+    period_s: float = 0.1
+    """Control period (10 Hz)."""
+    deadline_s: float = 0.1
+    """A cycle longer than this is a missed deadline."""
+    miss_streak: int = 3
+    """Consecutive missed deadlines that trigger the failsafe."""
+    gps_max_age_s: float = 1.0
+    compass_max_age_s: float = 0.5
+    lidar_max_age_s: float = 0.5
+    heartbeat_timeout_s: float = 3.0
+    resume_after: int = 5
+    """Healthy cycles before control resumes after a failsafe."""
+    target_radius_m: float = 1.0
+    """A target counts as reached within this distance of the filtered position."""
+    pwm_min: int = 1100
+    pwm_trim: int = 1500
+    pwm_max: int = 1900
+    """Motor power -1 / 0 / +1 maps to these PWM values on RC1 (left) and RC3 (right)."""
+    lidar_range_m: float | None = None
+    """Lidar normaliser; None = the policy's metadata (``aquashield.observation``), else 10 m."""
+    distance_max_m: float | None = None
+    """Target distance normaliser; None = the policy's metadata, else 70.7 m (50 m arena diagonal)."""
+    lidar_halfwidth: float = 0.0
+    """Uncertainty of each normalised lidar entry in the shield's box."""
+    check_pairing: bool = True
+    """Read MAV_GCS_SYSID at start-up and refuse to drive when it is not ``sysid``."""
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    @staticmethod
+    def load(path: str | Path | None, **overrides) -> RuntimeConfig:
+        data: dict = {}
+        if path is not None:
+            path = Path(path)
+            try:
+                data = tomllib.loads(path.read_text())
+            except FileNotFoundError:
+                raise ValueError(f"config file {path} does not exist") from None
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"{path}: not valid TOML ({e})") from None
+        known = {f.name: f for f in fields(RuntimeConfig)}
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ValueError(f"{path}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+        if "estimator" in data:
+            est_known = {f.name for f in fields(EstimatorConfig)}
+            bad = sorted(set(data["estimator"]) - est_known)
+            if bad:
+                raise ValueError(f"{path}: unknown estimator key(s) {bad}; known are {sorted(est_known)}")
+            data["estimator"] = EstimatorConfig(**data["estimator"])
+        if "gcs_sysids" in data:
+            data["gcs_sysids"] = tuple(data["gcs_sysids"])
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        cfg = RuntimeConfig(**data)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        for name in ("sysid", "vehicle_sysid"):
+            if not 1 <= getattr(self, name) <= 255:
+                raise ValueError(f"{name}={getattr(self, name)} must be in 1..255")
+        for name in ("period_s", "deadline_s", "gps_max_age_s", "compass_max_age_s", "lidar_max_age_s",
+                     "heartbeat_timeout_s", "target_radius_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} must be a positive number of seconds/metres")
+        if not self.pwm_min < self.pwm_trim < self.pwm_max:
+            raise ValueError(f"PWM table {self.pwm_min} < {self.pwm_trim} < {self.pwm_max} must increase")
+
+
+def load_mission(path: str | Path) -> list[tuple[float, float]]:
+    """Targets from a TOML (``targets = [[lat, lon], ...]``) or JSON (same key) file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ValueError(f"mission file {path} does not exist") from None
+    try:
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (ValueError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"{path}: unreadable mission ({e})") from None
+    pts = data.get("targets")
+    if not isinstance(pts, list) or not pts:
+        raise ValueError(f"{path}: needs targets = [[lat_deg, lon_deg], ...] with at least one entry")
+    out = []
+    for i, p in enumerate(pts):
+        ok = (isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in p)
+              and abs(p[0]) <= 90 and abs(p[1]) <= 180)
+        if not ok:
+            raise ValueError(f"{path}: targets[{i}] = {p!r} is not [lat_deg, lon_deg]")
+        out.append((float(p[0]), float(p[1])))
+    return out
+
+
+@dataclass
+class Stats:
+    cycles: int = 0
+    control_cycles: int = 0
+    failsafe_cycles: int = 0
+    interventions: int = 0
+    deadline_misses: int = 0
+    targets_reached: int = 0
+    failsafe_events: list = field(default_factory=list)
+    latency_ms: list = field(default_factory=list)
+    """Per control cycle: (total, filter, policy, shield, io) in ms."""
+
+
+class DecisionLog:
+    """JSON lines, flushed at least once a second (a crash loses at most the last second)."""
+
+    def __init__(self, path: Path | None):
+        self._f = open(path, "a", encoding="utf-8") if path is not None else None  # noqa: SIM115
+        self._flushed = time.monotonic()
+
+    def write(self, record: dict) -> None:
+        if self._f is None:
+            return
+        self._f.write(json.dumps(record, separators=(",", ":")) + "\n")
+        now = time.monotonic()
+        if now - self._flushed >= 1.0:
+            self._f.flush()
+            os.fsync(self._f.fileno())
+            self._flushed = now
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.flush()
+            self._f.close()
+
+
+class Daemon:
+    def __init__(self, mavlink_url: str, policy: str | Path, shield: str | Path | None, cfg: RuntimeConfig,
+                 mission: str | Path | None = None, signing_key: str | Path | None = None,
+                 log_dir: str | Path | None = None, lockstep: bool = False):
+        from shield.index import load_index
+
+        self.cfg = cfg
+        self.policy = Policy(policy)
+        meta = self.policy.observation_meta
+        self.lidar_range = cfg.lidar_range_m or float(meta.get("lidar_range_m", 10.0))
+        self.distance_max = cfg.distance_max_m or float(meta.get("distance_max_m", 50.0 * math.sqrt(2)))
+        self.guard = None
+        if shield is not None:
+            index = load_index(shield, self.policy.sha256)
+            self.guard = ShieldGuard(index, self.policy.discrete)
+        key = load_signing_key(signing_key) if signing_key is not None else None
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.link = RuntimeLink(mavlink_url, cfg.sysid, cfg.vehicle_sysid, cfg.gcs_sysids, key,
+                                self.log_dir / "runtime.tlog" if self.log_dir else None, self.lidar_range)
+        self.decisions = DecisionLog(self.log_dir / "decisions.jsonl" if self.log_dir else None)
+        self.lockstep = lockstep
+        self.est = StateEstimator(cfg.estimator)
+        self.stats = Stats()
+        self.mission_file = load_mission(mission) if mission is not None else None
+        self.targets: list[tuple[int, float, float]] = []  # (seq, lat, lon)
+        self.target_i = 0
+        self.origin: tuple[float, float] | None = None
+        self.lidar: np.ndarray | None = None
+        self.t_gps = self.t_compass = self.t_lidar = self.t_heartbeat = -math.inf
+        self.t_sensor_arrival = 0.0
+        self.vehicle_mode: int | None = None
+        self.vehicle_armed = False
+        self.failsafe_reason: str | None = "starting"
+        self._healthy_run = 0
+        self._hold_requested = False
+        self._miss_run = 0
+        self._stop = False
+        self._sim_t = 0.0
+        self._pending_sync = None
+        self._backlog: list = []
+        self._mission_dl: dict | None = None
+        self.paired: bool | None = None if cfg.check_pairing else True
+        self._obs = np.zeros((1, 17), np.float32)
+        self._dist, self._bear = np.zeros(1), np.zeros(1)
+        if self.mission_file is not None:
+            self.targets = [(i, lat, lon) for i, (lat, lon) in enumerate(self.mission_file)]
+
+    # ------------------------------------------------------------------ clock
+    def now(self) -> float:
+        return self._sim_t if self.lockstep else time.monotonic()
+
+    def log(self, text: str) -> None:
+        print(f"runtime: {text}", flush=True)
+
+    def stop(self, *_args) -> None:
+        self._stop = True
+
+    # --------------------------------------------------------------- messages
+    def _to_local(self, lat: float, lon: float) -> tuple[float, float]:
+        return geodetic_to_ned(lat, lon, *self.origin)
+
+    def handle(self, m) -> None:
+        kind, t = m.get_type(), self.now()
+        v = self.link.from_vehicle(m)
+        if kind == "TIMESYNC" and v and m.tc1 == 0:
+            self._pending_sync = m
+            self._sim_t = m.ts1 * 1e-9
+        elif kind == "HEARTBEAT" and v:
+            self.t_heartbeat = t
+            self.vehicle_mode = m.custom_mode
+            self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif kind == "HOME_POSITION" and v and self.origin is None:
+            self.origin = (m.latitude * 1e-7, m.longitude * 1e-7)
+        elif kind == "GPS_RAW_INT" and v:
+            fix = self.link.gps(m)
+            if fix is not None:
+                if self.origin is None:
+                    self.origin = (fix.lat_deg, fix.lon_deg)
+                self.est.update_gps(t, *self._to_local(fix.lat_deg, fix.lon_deg))
+                self.t_gps = t
+                self.t_sensor_arrival = time.perf_counter()
+        elif kind == "SCALED_IMU" and v:
+            c = self.link.compass(m)
+            if c is not None:
+                self.est.update_compass(t, c.heading_rad)
+                self.t_compass = t
+        elif kind == "OBSTACLE_DISTANCE" and v:
+            scan = self.link.lidar(m)
+            if scan is not None:
+                self.lidar = scan.ranges_m
+                self.t_lidar = t
+                self.t_sensor_arrival = time.perf_counter()
+        elif kind == "PARAM_VALUE" and v and m.param_id == "MAV_GCS_SYSID":
+            self.paired = round(m.param_value) == self.cfg.sysid
+            if not self.paired:
+                self.log(f"refusing to drive: the vehicle's MAV_GCS_SYSID is {m.param_value:g}, this daemon's "
+                         f"system id is {self.cfg.sysid}; set MAV_GCS_SYSID={self.cfg.sysid} on the vehicle "
+                         f"(or start with --sysid {m.param_value:g})")
+        elif kind in ("COMMAND_LONG", "COMMAND_INT") and m.command == mavlink.MAV_CMD_DO_REPOSITION:
+            lat, lon = (m.x * 1e-7, m.y * 1e-7) if kind == "COMMAND_INT" else (m.param5, m.param6)
+            self._live_target(lat, lon)
+        elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
+            self._live_target(m.lat_int * 1e-7, m.lon_int * 1e-7)
+        elif kind == "MISSION_COUNT" and v and self._mission_dl is not None:
+            self._mission_dl.update(count=m.count, items={})
+            self._request_next_item()
+        elif kind == "MISSION_ITEM_INT" and v and self._mission_dl is not None:
+            self._mission_dl["items"][m.seq] = m
+            self._request_next_item()
+
+    def _live_target(self, lat: float, lon: float) -> None:
+        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
+            self.link.counters.invalid_reading += 1
+            return
+        self.targets = [(-1, lat, lon)]
+        self.target_i = 0
+        self.policy.reset()
+        self.log(f"live target {lat:.7f}, {lon:.7f}")
+
+    def _request_next_item(self) -> None:
+        dl = self._mission_dl
+        missing = [s for s in range(dl["count"]) if s not in dl["items"]]
+        if missing:
+            self.link.send(self.link.mav.mission_request_int_encode(self.cfg.vehicle_sysid, 1, missing[0], 0))
+            dl["asked"] = time.monotonic()
+            return
+        self.link.send(self.link.mav.mission_ack_encode(self.cfg.vehicle_sysid, 1, mavlink.MAV_MISSION_ACCEPTED, 0))
+        items = [dl["items"][s] for s in range(dl["count"])]
+        self.targets = [(m.seq, m.x * 1e-7, m.y * 1e-7) for m in items[1:]
+                        if m.command == mavlink.MAV_CMD_NAV_WAYPOINT]
+        self.target_i = 0
+        self._mission_dl = None
+        self.log(f"vehicle mission: {len(self.targets)} targets")
+
+    # ----------------------------------------------------------------- health
+    def _health(self, t: float) -> str | None:
+        c = self.cfg
+        if t - self.t_heartbeat > c.heartbeat_timeout_s:
+            return "vehicle heartbeat lost"
+        if t - self.t_gps > c.gps_max_age_s:
+            return "GPS stale or invalid"
+        if t - self.t_compass > c.compass_max_age_s:
+            return "compass stale or invalid"
+        if t - self.t_lidar > c.lidar_max_age_s:
+            return "lidar stale or invalid"
+        if not self.est.ready:
+            return "state estimate not initialised"
+        if not np.isfinite(self.est.x).all():
+            return "state estimate not finite"
+        if self._miss_run >= c.miss_streak:
+            return f"{self._miss_run} missed deadlines in a row"
+        return None
+
+    # ----------------------------------------------------------------- output
+    def _pwm(self, power: float) -> int:
+        c = self.cfg
+        p = float(np.clip(power, -1.0, 1.0))
+        return round(c.pwm_trim + p * ((c.pwm_max - c.pwm_trim) if p >= 0 else (c.pwm_trim - c.pwm_min)))
+
+    def _send_motors(self, motors: np.ndarray) -> None:
+        left, right = self._pwm(motors[0]), self._pwm(motors[1])
+        self.link.send(self.link.mav.rc_channels_override_encode(self.cfg.vehicle_sysid, 1, left, 65535, right,
+                                                                 *([65535] * 5)))
+
+    def _request_mode(self, mode: int) -> None:
+        self.link.send(self.link.mav.command_long_encode(self.cfg.vehicle_sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                                         mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode,
+                                                         0, 0, 0, 0, 0))
+
+    # ------------------------------------------------------------------ cycle
+    def cycle(self) -> dict:
+        """One control cycle; returns the decision-log record."""
+        t0 = time.perf_counter()
+        t = self.now()
+        self.stats.cycles += 1
+        reason = self._health(t)
+        if reason is None and self.paired is False:
+            reason = "not paired (MAV_GCS_SYSID)"
+        if reason is None and self.origin is None:
+            reason = "no position origin"
+        record: dict = {"t": round(t, 3)}
+        if reason is not None:
+            self._healthy_run = 0
+            if reason != self.failsafe_reason:
+                self.log(f"failsafe: {reason}; motors to zero, HOLD requested")
+                self.stats.failsafe_events.append({"t": round(t, 3), "reason": reason})
+                self.failsafe_reason = reason
+            if not self._hold_requested and self.vehicle_mode is not None and self.vehicle_mode != HOLD:
+                self._request_mode(HOLD)
+                self._hold_requested = True
+            self._send_motors(np.zeros(2))
+            self.stats.failsafe_cycles += 1
+            record.update(state="failsafe", reason=reason)
+            self.decisions.write(record)
+            return record
+        if self.failsafe_reason is not None:
+            self._healthy_run += 1
+            if self._healthy_run < self.cfg.resume_after:
+                self._send_motors(np.zeros(2))
+                record.update(state="recovering", reason=self.failsafe_reason)
+                self.decisions.write(record)
+                return record
+            self.log(f"inputs healthy again after '{self.failsafe_reason}'; resuming control")
+            self.failsafe_reason = None
+            self._hold_requested = False
+            if self.vehicle_mode != MANUAL:
+                self._request_mode(MANUAL)
+        self.est.predict(t)
+        x = self.est.x
+        t1 = time.perf_counter()
+        if self.target_i >= len(self.targets):
+            self._send_motors(np.zeros(2))
+            record.update(state="idle")
+            self.decisions.write(record)
+            return record
+        seq, lat, lon = self.targets[self.target_i]
+        tn, te = self._to_local(lat, lon)
+        if math.hypot(tn - x[0], te - x[1]) <= self.cfg.target_radius_m:
+            self.log(f"target {seq} reached")
+            if seq >= 0:
+                self.link.send(self.link.mav.mission_item_reached_encode(seq))
+            self.stats.targets_reached += 1
+            self.target_i += 1
+            self.policy.reset()
+            if self.target_i >= len(self.targets):
+                self._send_motors(np.zeros(2))
+                record.update(state="done", reached=seq)
+                self.decisions.write(record)
+                return record
+            seq, lat, lon = self.targets[self.target_i]
+            tn, te = self._to_local(lat, lon)
+        d, b = target_geometry(np.array([x[0]]), np.array([x[1]]), np.array([x[4]]), np.array([tn]),
+                               np.array([te]), out=(self._dist, self._bear))
+        obs = build_observation(self.lidar[None, :N_RAYS], self.lidar_range, d, b, self.distance_max,
+                                out=self._obs)[0]
+        t2 = time.perf_counter()
+        dec = self.policy.decide(obs)
+        t3 = time.perf_counter()
+        action, motors, verdict = dec.action, dec.motors, None
+        if self.guard is not None:
+            lo, hi = observation_box(obs, self.est, (tn, te), self.distance_max, self.cfg.lidar_halfwidth)
+            trees = self.guard.in_force(obs, lo, hi)
+            self.guard.checks += 1
+            if self.policy.discrete:
+                action, verdict = self.guard.check_discrete(dec.q, dec.action, trees)
+                motors = self.policy.motor_table[action]
+            else:
+                motors, verdict = self.guard.check_continuous(dec.motors, trees)
+            if verdict.replaced:
+                self.stats.interventions += 1
+                self.guard.interventions += 1
+                self.log(f"shield: {verdict.reason}")
+        t4 = time.perf_counter()
+        self._send_motors(motors)
+        t5 = time.perf_counter()
+        arrival = min(self.t_sensor_arrival, t0) if self.t_sensor_arrival else t0
+        total = (t5 - arrival) * 1e3
+        self.stats.latency_ms.append((total, (t2 - t0) * 1e3, (t3 - t2) * 1e3, (t4 - t3) * 1e3,
+                                      ((t1 - t0) + (t5 - t4)) * 1e3))
+        self.stats.control_cycles += 1
+        record.update(state="control", target=seq, obs=[round(float(v), 4) for v in obs],
+                      action=action, motors=[round(float(v), 4) for v in motors],
+                      shield=None if verdict is None else {"in_force": verdict.in_force, "replaced": verdict.replaced},
+                      latency_ms=round(total, 3))
+        self.decisions.write(record)
+        return record
+
+    # ------------------------------------------------------------------- loop
+    def _start(self) -> None:
+        self.link.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                      mavlink.MAV_STATE_ACTIVE))
+
+    def _housekeeping(self, wall: float, state: dict) -> None:
+        if wall - state["hb"] >= 1.0:
+            state["hb"] = wall
+            self.link.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                          mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                          mavlink.MAV_STATE_ACTIVE))
+            if self.cfg.check_pairing and self.paired is None:
+                self.link.send(self.link.mav.param_request_read_encode(self.cfg.vehicle_sysid, 1,
+                                                                        b"MAV_GCS_SYSID", -1))
+            if not self.targets and self._mission_dl is None and self.mission_file is None \
+                    and self.t_heartbeat > -math.inf and not state.get("asked_mission"):
+                self._mission_dl = {"count": 0, "items": {}, "asked": wall}
+                state["asked_mission"] = True
+                self.link.send(self.link.mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
+            if self._mission_dl is not None and wall - self._mission_dl["asked"] > 2.0:
+                if self._mission_dl["count"]:
+                    self._request_next_item()
+                else:
+                    self._mission_dl["asked"] = wall
+                    self.link.send(self.link.mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
+
+    def run(self, duration_s: float | None = None, max_cycles: int | None = None) -> dict:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError):
+                signal.signal(sig, self.stop)
+        import select
+
+        self._start()
+        start = time.monotonic()
+        state = {"hb": -math.inf}
+        next_cycle = time.monotonic()
+        try:
+            while not self._stop:
+                wall = time.monotonic()
+                if duration_s is not None and wall - start >= duration_s:
+                    break
+                if max_cycles is not None and self.stats.cycles >= max_cycles:
+                    break
+                timeout = 0.05 if self.lockstep else max(0.0, min(0.05, next_cycle - wall))
+                fd = self.link.fd
+                if fd is not None and timeout > 0:
+                    with contextlib.suppress(OSError, ValueError):
+                        select.select([fd], [], [], timeout)
+                queue, self._backlog = self._backlog + self.link.read(), []
+                for i, m in enumerate(queue):
+                    self.handle(m)
+                    if self.lockstep and self._pending_sync is not None:
+                        self._backlog = queue[i + 1:]  # the frame's data is in: its cycle runs first
+                        break
+                self._housekeeping(time.monotonic(), state)
+                if self.lockstep:
+                    if self._pending_sync is not None:
+                        self._run_cycle()
+                        sync, self._pending_sync = self._pending_sync, None
+                        self.link.send(self.link.mav.timesync_encode(max(1, time.monotonic_ns()), sync.ts1))
+                elif time.monotonic() >= next_cycle:
+                    self._run_cycle()
+                    next_cycle += self.cfg.period_s
+                    if time.monotonic() > next_cycle:  # fell behind: do not burst
+                        next_cycle = time.monotonic() + self.cfg.period_s
+        finally:
+            self._send_motors(np.zeros(2))
+            self.decisions.close()
+        return self.summary()
+
+    @property
+    def all_done(self) -> bool:
+        return bool(self.targets) and self.target_i >= len(self.targets)
+
+    def _run_cycle(self) -> None:
+        c0 = time.perf_counter()
+        self.cycle()
+        dt = time.perf_counter() - c0
+        if dt > self.cfg.deadline_s:
+            self.stats.deadline_misses += 1
+            self._miss_run += 1
+            self.log(f"missed the {self.cfg.deadline_s * 1e3:.0f} ms deadline: cycle took {dt * 1e3:.1f} ms")
+        else:
+            self._miss_run = 0
+
+    def summary(self) -> dict:
+        lat = np.asarray(self.stats.latency_ms) if self.stats.latency_ms else np.zeros((0, 5))
+        pct = {}
+        if len(lat):
+            for i, name in enumerate(("total", "filter", "policy", "shield", "io")):
+                pct[name] = {"p50": float(np.percentile(lat[:, i], 50)), "p99": float(np.percentile(lat[:, i], 99)),
+                             "max": float(lat[:, i].max())}
+        s = asdict(self.stats)
+        s.pop("latency_ms")
+        s.update(latency_ms=pct, link=self.link.counters.as_dict(), targets=len(self.targets),
+                 rejected_gps=self.est.rejected_gps, rejected_compass=self.est.rejected_compass)
+        return s
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def run_daemon(mavlink_url: str, policy: str, shield: str | None, cfg: RuntimeConfig, **kw) -> dict:
+    duration = kw.pop("duration_s", None)
+    d = Daemon(mavlink_url, policy, shield, cfg, **kw)
+    try:
+        s = d.run(duration)
+    finally:
+        d.close()
+    print("runtime: summary " + json.dumps(s), flush=True)
+    if d.log_dir is not None:
+        tmp = d.log_dir / "summary.json.tmp"
+        tmp.write_text(json.dumps(s, indent=1))
+        os.replace(tmp, d.log_dir / "summary.json")
+    return s
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use `aquashield run`")

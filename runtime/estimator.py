@@ -1,0 +1,179 @@
+"""State estimation: a Kalman filter (filterpy) over position, velocity, heading and yaw rate.
+
+State ``x = [north, east, v_north, v_east, heading, yaw_rate]`` in the local NED frame.
+Motion model: constant velocity in NED and constant yaw rate, driven by white
+acceleration and yaw-acceleration noise. Measurements: GPS position (north, east) at the
+GPS rate, compass heading at the compass rate, each fused when it arrives; the filter
+predicts to each measurement's time and to each control cycle.
+
+Why a linear Kalman filter rather than an EKF or UKF: with velocity in NED (not in the
+body frame) both the motion model and the two measurement models are linear, so an EKF's
+Jacobians are these same constant matrices and a UKF's sigma points would reproduce the
+linear result at several times the cost. The one non-linearity, heading wrap-around, is
+handled exactly by wrapping the compass innovation to [-pi, pi) and the heading state
+after each step. (A body-frame surge/sway model would need the EKF; it adds nothing the
+policy uses.)
+
+Outlier gating: a measurement whose innovation has a squared Mahalanobis distance above
+the chi-square 99.9 % quantile (13.8 for GPS, 2 dof; 10.8 for the compass, 1 dof) is
+rejected and counted, and the filter keeps its prediction. The covariance gives each
+state's 3-sigma interval, from which :func:`observation_box` bounds the policy's input.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from sim_fmu.contract import OBS_BEARING, OBS_DISTANCE, OBS_HIGH, OBS_LOW, wrap_pi
+
+N, E, VN, VE, PSI, R = range(6)
+GATE_GPS = 13.82
+"""chi-square(2) 99.9 % quantile."""
+GATE_COMPASS = 10.83
+"""chi-square(1) 99.9 % quantile."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    accel_noise: float = 1.0
+    """White acceleration noise density (m/s^2 per sqrt(s)): how fast velocity may change."""
+    yaw_accel_noise: float = 0.5
+    """White yaw-acceleration noise density (rad/s^2 per sqrt(s))."""
+    gps_std_m: float = 0.5
+    """GPS position error per axis (1 sigma)."""
+    compass_std_rad: float = math.radians(1.0)
+    """Compass heading error (1 sigma)."""
+    sigmas: float = 3.0
+    """Half-width of the uncertainty box in standard deviations."""
+
+
+class StateEstimator:
+    def __init__(self, cfg: EstimatorConfig = EstimatorConfig()):
+        self.cfg = cfg
+        self.kf = KalmanFilter(dim_x=6, dim_z=2)
+        self.t: float | None = None
+        self.has_position = self.has_heading = False
+        self.rejected_gps = self.rejected_compass = 0
+        self._H_gps = np.zeros((2, 6))
+        self._H_gps[0, N] = self._H_gps[1, E] = 1.0
+        self._H_psi = np.zeros((1, 6))
+        self._H_psi[0, PSI] = 1.0
+        self._R_gps = np.eye(2) * cfg.gps_std_m**2
+        self._R_psi = np.array([[cfg.compass_std_rad**2]])
+        self.kf.P = np.diag([1e4, 1e4, 4.0, 4.0, 10.0, 1.0])
+
+    @property
+    def ready(self) -> bool:
+        return self.has_position and self.has_heading
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.kf.x[:, 0]
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
+
+    def predict(self, t: float) -> None:
+        """Advances the state to time ``t`` (s, monotonic); earlier times are ignored."""
+        if self.t is None:
+            self.t = t
+            return
+        dt = t - self.t
+        if dt <= 0:
+            return
+        F = np.eye(6)
+        F[N, VN] = F[E, VE] = F[PSI, R] = dt
+        q = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        Q = np.zeros((6, 6))
+        for (i, j), s in (((N, VN), self.cfg.accel_noise), ((E, VE), self.cfg.accel_noise),
+                          ((PSI, R), self.cfg.yaw_accel_noise)):
+            Q[np.ix_([i, j], [i, j])] = q * s**2
+        self.kf.predict(F=F, Q=Q)
+        self.kf.x[PSI, 0] = float(wrap_pi(np.asarray(self.kf.x[PSI, 0])))
+        self.t = t
+
+    def _gate(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float) -> bool:
+        S = H @ self.kf.P @ H.T + R
+        return float(y @ np.linalg.solve(S, y)) <= gate
+
+    def update_gps(self, t: float, north_m: float, east_m: float) -> bool:
+        """Fuses a GPS fix; returns False when it is gated out as an outlier."""
+        self.predict(t)
+        z = np.array([north_m, east_m])
+        if not self.has_position:
+            self.kf.x[N, 0], self.kf.x[E, 0] = z
+            self.kf.P[N, N] = self.kf.P[E, E] = self.cfg.gps_std_m**2
+            self.has_position = True
+            return True
+        if not self._gate(z - self.x[[N, E]], self._H_gps, self._R_gps, GATE_GPS):
+            self.rejected_gps += 1
+            return False
+        self.kf.dim_z = 2  # filterpy shapes z by dim_z; the two sensors differ
+        self.kf.update(z.reshape(2, 1), R=self._R_gps, H=self._H_gps)
+        return True
+
+    def update_compass(self, t: float, heading_rad: float) -> bool:
+        """Fuses a compass heading; returns False when gated out."""
+        self.predict(t)
+        if not self.has_heading:
+            self.kf.x[PSI, 0] = float(wrap_pi(np.asarray(heading_rad)))
+            self.kf.P[PSI, PSI] = self.cfg.compass_std_rad**2
+            self.has_heading = True
+            return True
+        innov = float(wrap_pi(np.asarray(heading_rad - self.x[PSI])))
+        if not self._gate(np.array([innov]), self._H_psi, self._R_psi, GATE_COMPASS):
+            self.rejected_compass += 1
+            return False
+        # Wrapped innovation: feed z = prediction + innovation so filterpy's z - Hx is the wrapped one.
+        self.kf.dim_z = 1
+        self.kf.update(np.array([[self.x[PSI] + innov]]), R=self._R_psi, H=self._H_psi)
+        self.kf.x[PSI, 0] = float(wrap_pi(np.asarray(self.kf.x[PSI, 0])))
+        return True
+
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) of [north, east, heading] at ``sigmas`` standard deviations."""
+        x, s = self.x[[N, E, PSI]], self.std[[N, E, PSI]] * self.cfg.sigmas
+        return x - s, x + s
+
+
+def observation_box(obs: np.ndarray, est: StateEstimator, target_ne: tuple[float, float], distance_max_m: float,
+                    lidar_halfwidth: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on the observation over the estimator's uncertainty box.
+
+    The target distance ranges over the distances from the position box to the target;
+    the bearing over the bearing interval from that box, widened by the heading interval
+    (to [-1, 1] when the target lies inside the box or the interval wraps); the lidar
+    entries by ``lidar_halfwidth`` (normalised ranges; the lidar is not filtered).
+    """
+    lo, hi = obs.astype(np.float64).copy(), obs.astype(np.float64).copy()
+    (n_lo, e_lo, p_lo), (n_hi, e_hi, p_hi) = est.box()
+    tn, te = target_ne
+    dn_near = 0.0 if n_lo <= tn <= n_hi else min(abs(tn - n_lo), abs(tn - n_hi))
+    de_near = 0.0 if e_lo <= te <= e_hi else min(abs(te - e_lo), abs(te - e_hi))
+    dn_far, de_far = max(abs(tn - n_lo), abs(tn - n_hi)), max(abs(te - e_lo), abs(te - e_hi))
+    lo[OBS_DISTANCE] = math.hypot(dn_near, de_near) / distance_max_m
+    hi[OBS_DISTANCE] = math.hypot(dn_far, de_far) / distance_max_m
+    if dn_near == 0.0 and de_near == 0.0:
+        lo[OBS_BEARING], hi[OBS_BEARING] = -1.0, 1.0
+    else:
+        corners = [math.atan2(te - e, tn - n) for n in (n_lo, n_hi) for e in (e_lo, e_hi)]
+        ref = corners[0]
+        rel = [ref + math.remainder(c - ref, 2 * math.pi) for c in corners]  # unwrap around the first
+        b_lo, b_hi = min(rel) - p_hi, max(rel) - p_lo
+        if b_hi - b_lo >= 2 * math.pi:
+            lo[OBS_BEARING], hi[OBS_BEARING] = -1.0, 1.0
+        else:
+            centre = math.remainder((b_lo + b_hi) / 2, 2 * math.pi)
+            half = (b_hi - b_lo) / 2
+            if centre - half < -math.pi or centre + half > math.pi:  # crosses the +-pi seam
+                lo[OBS_BEARING], hi[OBS_BEARING] = -1.0, 1.0
+            else:
+                lo[OBS_BEARING], hi[OBS_BEARING] = (centre - half) / math.pi, (centre + half) / math.pi
+    lo[:OBS_DISTANCE] -= lidar_halfwidth
+    hi[:OBS_DISTANCE] += lidar_halfwidth
+    return np.maximum(lo, OBS_LOW).astype(np.float32), np.minimum(hi, OBS_HIGH).astype(np.float32)

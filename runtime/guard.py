@@ -1,0 +1,112 @@
+"""The shield at run time: the verifier's index decides whether the policy's action may pass.
+
+For every property of the index whose input box contains the observation (its
+precondition holds), the observation's uncertainty box is checked against the
+property's violated and unknown leaves. Where it touches one, the property is *in
+force*: the action must satisfy it.
+
+* Discrete policies: an action in the property's forbidden set is replaced by the allowed
+  action with the highest Q value.
+* Continuous policies: the property's violation clauses are linear in the motor powers
+  (``C y <= d``, every row of one clause holding = violated). A command inside a clause is
+  moved to the nearest command in [0, 1]^2 that breaks the clause by ``margin`` (one row
+  pushed past its bound); with several clauses, the nearest candidate that breaks all.
+
+Where the index proves the region safe, nothing is checked: the policy cannot break the
+property there. An observation outside every property box is passed through.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shield.index import ShieldIndex
+
+
+@dataclass
+class Verdict:
+    in_force: list[str] = field(default_factory=list)
+    """Properties whose precondition holds and whose region is violated or unknown."""
+    replaced: bool = False
+    """Whether the action was changed."""
+    reason: str = ""
+
+
+class ShieldGuard:
+    def __init__(self, index: ShieldIndex, discrete: bool, margin: float = 1e-3):
+        self.index = index
+        self.discrete = discrete
+        self.margin = margin
+        self.interventions = 0
+        self.checks = 0
+        for t in index.trees:
+            if discrete and not t.forbidden_actions:
+                raise ValueError(f"{index.path}: property {t.property} has no forbidden actions; a discrete policy's "
+                                 "index needs decision properties (verify with the discrete property file)")
+            if not discrete and t.n_outputs != 2:
+                raise ValueError(f"{index.path}: property {t.property} is over {t.n_outputs} outputs; a continuous "
+                                 "policy's index needs properties over (left, right)")
+
+    @staticmethod
+    def _inside(t, x) -> bool:
+        return any(all(lo[i] <= x[i] <= hi[i] for i in range(len(x))) for lo, hi in t.roots)
+
+    def in_force(self, obs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list:
+        """Trees whose precondition holds at ``obs`` and whose region around it is not proven safe."""
+        out = []
+        x, a, b = obs.tolist(), lo.tolist(), hi.tolist()
+        for t in self.index.trees:
+            if not self._inside(t, x):
+                continue
+            if t.box_touches_bad(a, b):  # the box contains obs, so this covers obs's own leaf
+                out.append(t)
+        return out
+
+    def check_discrete(self, q: np.ndarray, action: int, trees: list) -> tuple[int, Verdict]:
+        v = Verdict([t.property for t in trees])
+        forbidden = set().union(*(set(t.forbidden_actions) for t in trees)) if trees else set()
+        if action not in forbidden:
+            return action, v
+        allowed = [a for a in range(len(q)) if a not in forbidden]
+        if not allowed:  # the properties contradict each other here: keep the policy's choice, say so
+            v.reason = "every action is forbidden by " + ", ".join(v.in_force)
+            return action, v
+        best = max(allowed, key=lambda a: q[a])
+        v.replaced, v.reason = True, f"action {action} forbidden by {', '.join(v.in_force)}; took {best}"
+        return best, v
+
+    def _violates(self, clauses: list[dict], y: np.ndarray) -> bool:
+        return any(np.all(np.asarray(c["C"]) @ y <= np.asarray(c["d"])) for c in clauses)
+
+    def check_continuous(self, motors: np.ndarray, trees: list) -> tuple[np.ndarray, Verdict]:
+        v = Verdict([t.property for t in trees])
+        clauses = [c for t in trees for c in t.clauses]
+        if not clauses or not self._violates(clauses, motors):
+            return motors, v
+        # Candidates: for each combination of one row per violated clause, the nearest point
+        # of the box where each chosen row exceeds its bound by the margin (alternating
+        # projections onto the half-planes and the box converge quickly in 2-D).
+        rows = [[(np.asarray(r, float), float(d)) for r, d in zip(c["C"], c["d"], strict=True)] for c in clauses]
+        best, best_d = None, np.inf
+        for choice in itertools.product(*rows):
+            y = motors.astype(float).copy()
+            for _ in range(50):
+                for r, d in choice:
+                    gap = d + self.margin - r @ y
+                    if gap > 0:
+                        y = y + gap * r / (r @ r)
+                y = np.clip(y, 0.0, 1.0)
+            if not self._violates(clauses, y):
+                dist = float(np.linalg.norm(y - motors))
+                if dist < best_d:
+                    best, best_d = y, dist
+        if best is None:
+            v.reason = "no motor command satisfies " + ", ".join(v.in_force)
+            return motors, v
+        v.replaced = True
+        v.reason = (f"motors {np.round(motors, 3).tolist()} break {', '.join(v.in_force)}; "
+                    f"took {np.round(best, 3).tolist()}")
+        return best, v

@@ -1,0 +1,182 @@
+"""The daemon's MAVLink side: connection, signing, source filtering, unit conversion.
+
+Everything MAVLink-specific stops here. Incoming packets are parsed robustly (malformed,
+badly signed or unsigned-when-signing packets are counted and dropped), filtered by
+source (only the vehicle's autopilot and the configured ground stations are listened
+to), validated, and turned into typed readings in SI units: :class:`GpsFix` (degrees),
+:class:`CompassReading` (rad), :class:`LidarScan` (metres, contract order). A reading
+that fails validation (NaN, out of range, wrong lidar layout) is counted and dropped;
+the daemon then sees the sensor as stale, which is what its failsafe acts on.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_fmu.contract import N_RAYS
+from sim_fmu.sitl.link import TlogWriter, load_signing_key  # noqa: F401 (re-exported)
+
+LIDAR_INCREMENT_DEG = 180.0 / (N_RAYS - 1)
+LIDAR_OFFSET_DEG = -90.0
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    lat_deg: float
+    lon_deg: float
+
+
+@dataclass(frozen=True)
+class CompassReading:
+    heading_rad: float
+
+
+@dataclass(frozen=True)
+class LidarScan:
+    ranges_m: np.ndarray
+    """15 ranges, contract order (port abeam to starboard abeam), clipped to the max range."""
+
+
+@dataclass
+class LinkCounters:
+    received: int = 0
+    malformed: int = 0
+    bad_signature: int = 0
+    foreign_source: int = 0
+    invalid_reading: int = 0
+    sent: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class RuntimeLink:
+    def __init__(self, url: str, sysid: int, vehicle_sysid: int, gcs_sysids: tuple[int, ...],
+                 signing_key: bytes | None = None, tlog: Path | None = None, lidar_range_m: float = 10.0):
+        try:
+            self.conn = mavutil.mavlink_connection(url, source_system=sysid,
+                                                   source_component=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+                                                   dialect="ardupilotmega", robust_parsing=True)
+        except Exception as e:  # pymavlink raises bare Exceptions and OSErrors for bad URLs
+            raise ValueError(f"cannot open MAVLink connection {url!r} ({e}); use e.g. udpin:0.0.0.0:14550, "
+                             "udpout:127.0.0.1:14550 or tcp:127.0.0.1:5760") from None
+        self.conn.mav.robust_parsing = True
+        self.datagrams = url.startswith("udp")
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *_: False)
+        self.sysid = sysid
+        self.vehicle_sysid = vehicle_sysid
+        self.gcs_sysids = set(gcs_sysids)
+        self.lidar_range_m = lidar_range_m
+        self.counters = LinkCounters()
+        self.tlog = TlogWriter(tlog) if tlog is not None else None
+        self.mav = self.conn.mav
+
+    def close(self) -> None:
+        if self.tlog is not None:
+            self.tlog.close()
+        self.conn.close()
+
+    @property
+    def fd(self):
+        return getattr(self.conn, "fd", None)
+
+    def send(self, msg) -> None:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.conn.write(buf)
+        self.counters.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
+
+    # ------------------------------------------------------------------ input
+    def read(self) -> list:
+        """Packets that arrived (non-blocking), from accepted sources only."""
+        out = []
+        for _ in range(1000):
+            try:
+                data = self.conn.recv(65535) if self.datagrams else self.conn.recv()
+            except OSError:
+                break
+            if not data:
+                break
+            mav = self.mav
+            try:
+                msgs = mav.parse_buffer(data) or []
+            except Exception:
+                msgs = []
+                self.counters.malformed += 1
+                mav.buf, mav.buf_index = bytearray(), 0
+            if self.datagrams and mav.buf_len() > 0:  # a packet cut at the datagram's end
+                self.counters.malformed += 1
+                mav.buf, mav.buf_index = bytearray(), 0
+                mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+            for m in msgs:
+                kind = m.get_type()
+                if kind == "BAD_DATA":
+                    if "signature" in str(getattr(m, "reason", "")):
+                        self.counters.bad_signature += 1
+                    else:
+                        self.counters.malformed += 1
+                    continue
+                if kind.startswith("UNKNOWN_"):
+                    self.counters.malformed += 1
+                    continue
+                src = m.get_srcSystem()
+                from_vehicle = src == self.vehicle_sysid and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                if not from_vehicle and src not in self.gcs_sysids:
+                    self.counters.foreign_source += 1
+                    continue
+                self.counters.received += 1
+                if self.tlog is not None:
+                    self.tlog.write(m.get_msgbuf())
+                out.append(m)
+        return out
+
+    def from_vehicle(self, m) -> bool:
+        return m.get_srcSystem() == self.vehicle_sysid and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+
+    # ------------------------------------------------------------- conversion
+    def _invalid(self) -> None:
+        self.counters.invalid_reading += 1
+
+    def gps(self, m) -> GpsFix | None:
+        """A 3-D fix from GPS_RAW_INT / GLOBAL_POSITION_INT, or None (no fix or invalid)."""
+        if m.get_type() == "GPS_RAW_INT" and m.fix_type < mavlink.GPS_FIX_TYPE_3D_FIX:
+            return None
+        lat, lon = m.lat * 1e-7, m.lon * 1e-7
+        if not (abs(lat) <= 90.0 and abs(lon) <= 180.0) or (m.lat == 0 and m.lon == 0):
+            self._invalid()
+            return None
+        return GpsFix(lat, lon)
+
+    def compass(self, m) -> CompassReading | None:
+        """Heading from SCALED_IMU's magnetometer (level boat): atan2(-ymag, xmag)."""
+        x, y = float(m.xmag), float(m.ymag)
+        if not (math.isfinite(x) and math.isfinite(y)) or math.hypot(x, y) < 1.0:
+            self._invalid()
+            return None
+        return CompassReading(math.atan2(-y, x) % (2 * math.pi))
+
+    def lidar(self, m) -> LidarScan | None:
+        """The 15-ray scan from OBSTACLE_DISTANCE in ArduPilot's layout (sectors from -90 deg)."""
+        inc = m.increment_f if m.increment_f > 0 else float(m.increment)
+        if (abs(inc - LIDAR_INCREMENT_DEG) > 0.01 or abs(m.angle_offset - LIDAR_OFFSET_DEG) > 0.01
+                or m.frame not in (mavlink.MAV_FRAME_BODY_FRD, 0) or m.max_distance <= 0):
+            self._invalid()
+            return None
+        cm = np.asarray(m.distances[:N_RAYS], np.float64)
+        if (cm == 65535).any():  # unknown sectors: the scan is incomplete
+            self._invalid()
+            return None
+        ranges = np.where(cm > m.max_distance, self.lidar_range_m, cm / 100.0)
+        return LidarScan(np.clip(ranges, 0.0, self.lidar_range_m))
