@@ -482,7 +482,10 @@ class Daemon:
                     self._mission_dl["asked"] = wall
                     self.link.send(self.link.mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
 
-    def run(self, duration_s: float | None = None, max_cycles: int | None = None) -> dict:
+    def run(self, duration_s: float | None = None, max_cycles: int | None = None, exit_when_done: bool = False
+            ) -> dict:
+        """Runs until SIGINT/SIGTERM, ``duration_s`` wall seconds, ``max_cycles`` cycles, or (with
+        ``exit_when_done``) the last target reached."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(ValueError):
                 signal.signal(sig, self.stop)
@@ -498,6 +501,8 @@ class Daemon:
                 if duration_s is not None and wall - start >= duration_s:
                     break
                 if max_cycles is not None and self.stats.cycles >= max_cycles:
+                    break
+                if exit_when_done and self.all_done:
                     break
                 timeout = 0.05 if self.lockstep else max(0.0, min(0.05, next_cycle - wall))
                 fd = self.link.fd

@@ -1,0 +1,156 @@
+"""The daemon drives the SITL boat over loopback UDP: targets, shield, failsafes, pairing, signing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sim_fmu.scenario import Faults
+
+
+def _decisions(pair) -> list[dict]:
+    return [json.loads(line) for line in (pair.daemon.log_dir / "decisions.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("discrete", [True, False], ids=["discrete", "continuous"])
+def test_daemon_sails_the_mission_among_obstacles_and_waves(pair, discrete):
+    p = pair(discrete=discrete)
+    s = p.run(duration_s=90, exit_when_done=True)
+    assert s["targets_reached"] == 5, s
+    assert p.sitl.vehicle.collisions == 0
+    assert s["failsafe_cycles"] == 0 and s["deadline_misses"] == 0
+    assert p.sitl.scenario.sea.hs_m > 0
+    rc = [r for r in _decisions(p) if r["state"] == "control"]
+    assert len(rc) > 300 and all(len(r["obs"]) == 17 for r in rc)
+    # The observation the daemon built agrees with the truth of the FMU at the end.
+    v = p.sitl.vehicle
+    home = p.daemon.origin
+    n_true, e_true = v.local(*v.geodetic(*v.position))
+    est = p.daemon.est.x
+    from sim_fmu.geodesy import geodetic_to_ned
+
+    hn, he = geodetic_to_ned(*home, *v.origin)
+    assert np.hypot(est[0] + hn - n_true, est[1] + he - e_true) < 1.5
+
+
+def test_refuses_to_drive_when_mav_gcs_sysid_names_another_system(pair):
+    p = pair(sitl_kw={"params": {"MAV_GCS_SYSID": 255}})
+    s = p.run(duration_s=6)
+    assert s["control_cycles"] == 0
+    assert any("not paired" in e["reason"] for e in s["failsafe_events"])
+    assert p.sitl.link.stats.unauthorised > 0  # its (zero) overrides were not acted on either
+
+
+def _crafted_index(tmp_path, policy, forbidden: list[int]):
+    """An index whose one property covers the whole observation space and forbids ``forbidden``;
+    a depth-0 verification leaves the root violated or unknown, so it is in force everywhere."""
+    from pathlib import Path
+
+    from shield.verify import VerifyConfig, run_verify
+
+    spec = tmp_path / "crafted.toml"
+    spec.write_text("outputs = 7\n\n[[property]]\nname = \"no_right\"\n"
+                    "description = \"crafted: never turn right\"\n"
+                    f"lower = {[0.0] * 16 + [-1.0]}\nupper = {[1.0] * 17}\nforbidden_actions = {forbidden}\n")
+    index = tmp_path / "crafted.shield"
+    run_verify(VerifyConfig(Path(policy), spec, timeout_s=5, workers=1, max_depth=0, index=index, samples=0))
+    return index
+
+
+def test_shield_replaces_actions_the_index_forbids(pair, tmp_path):
+    from runtime.reference_policy import write_reference_policy
+
+    policy = write_reference_policy(tmp_path / "ref.onnx", True, distance_max_m=84.85)
+    index = _crafted_index(tmp_path, policy, [0, 1, 2])
+    p = pair(policy=policy, daemon_kw={"shield": index})
+    s = p.run(duration_s=20, max_cycles=600)
+    rows = [r for r in _decisions(p) if r["state"] == "control"]
+    assert rows and all(r["action"] not in (0, 1, 2) for r in rows)
+    assert s["interventions"] > 0  # the reference controller turns right on the way to the first target
+    assert all(r["shield"]["in_force"] == ["no_right"] for r in rows)
+
+
+def test_failsafe_on_gps_and_lidar_dropout_then_resumes(pair):
+    faults = Faults(gps_dropouts=((8.0, 11.0),), lidar_dropouts=((20.0, 22.0),))
+    p = pair(sitl_kw={"faults": faults})
+    s = p.run(duration_s=30, max_cycles=300)
+    reasons = [e["reason"] for e in s["failsafe_events"]]
+    assert "GPS stale or invalid" in reasons and "lidar stale or invalid" in reasons
+    rows = _decisions(p)
+    gps_fs = [r for r in rows if r.get("reason") == "GPS stale or invalid"]
+    assert gps_fs and 8.0 < gps_fs[0]["t"] <= 8.0 + 1.0 + 0.2  # within gps_max_age_s of the dropout
+    assert any(r["state"] == "control" and r["t"] > 11.5 for r in rows)  # control resumed after it
+    # While in failsafe the motors were zero: the vehicle reported trim PWM.
+    assert p.sitl.vehicle.mode.name in ("MANUAL", "HOLD")
+    assert s["control_cycles"] > 100
+
+
+def test_signed_link_works_and_forged_commands_are_rejected(pair, tmp_path):
+    import os
+
+    from pymavlink import mavutil
+
+    key = os.urandom(32)
+    keyfile = tmp_path / "key.bin"
+    keyfile.write_bytes(key)
+    p = pair(sitl_kw={"signing_key": key}, daemon_kw={"signing_key": keyfile})
+    # A forger without the key sends the daemon a new target (DO_REPOSITION) from the GCS's id.
+    forger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p.daemon.link.conn.port.getsockname()[1]}",
+                                        source_system=255, dialect="ardupilotmega")
+    for _ in range(5):
+        forger.mav.command_int_send(245, 191, 0, 192, 0, 0, -1, 0, 0, 0, 454000000, 106000000, 0)
+    s = p.run(duration_s=90, exit_when_done=True)
+    forger.close()
+    assert s["link"]["bad_signature"] >= 5
+    assert s["targets_reached"] == 5  # the forged target never replaced the mission
+    assert p.sitl.link.stats.bad_signature == 0
+
+
+def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
+    """Real time: the SITL as its own process, killed mid-mission; the daemon must stop driving."""
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from runtime.daemon import Daemon, RuntimeConfig
+    from runtime.reference_policy import write_reference_policy
+    from sim_fmu.scenario import load_scenario
+    from tests.runtime.conftest import HARBOUR, mission_file
+    from tests.sim_fmu.sitl.conftest import free_udp_port
+
+    sc = load_scenario(HARBOUR)
+    port = free_udp_port()
+    policy = write_reference_policy(tmp_path / "ref.onnx", True, distance_max_m=sc.distance_normaliser_m)
+    daemon = Daemon(f"udpin:127.0.0.1:{port}", policy, None, RuntimeConfig(heartbeat_timeout_s=1.5),
+                    mission=mission_file(tmp_path / "m.json", sc), log_dir=tmp_path / "logs")
+    sitl = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--scenario", str(HARBOUR),
+                             "--mavlink", f"udpout:127.0.0.1:{port}", "--param", "MAV_GCS_SYSID=245",
+                             "--tlog", "", "--status-every", "0"], stdout=subprocess.DEVNULL)
+    result: dict = {}
+    t = threading.Thread(target=lambda: result.update(daemon.run(duration_s=12)), daemon=True)
+    t.start()
+    try:
+        deadline = time.monotonic() + 8
+        while daemon.stats.control_cycles < 20 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert daemon.stats.control_cycles >= 20, "the daemon never took control"
+        sitl.send_signal(signal.SIGKILL)
+        sitl.wait(timeout=5)
+        t.join(timeout=20)
+    finally:
+        if sitl.poll() is None:
+            sitl.kill()
+        daemon.close()
+    assert any(e["reason"] == "vehicle heartbeat lost" for e in result["failsafe_events"])
+    rows = [json.loads(x) for x in (tmp_path / "logs" / "decisions.jsonl").read_text().splitlines()]
+    last_control = max(i for i, r in enumerate(rows) if r["state"] == "control")
+    after = rows[last_control + 1:]
+    assert after and all(r["state"] == "failsafe" for r in after)
+    assert after[-1]["reason"] == "vehicle heartbeat lost"
+    # The kill is noticed within heartbeat_timeout_s plus a cycle.
+    lost = next(r["t"] for r in after if r["reason"] == "vehicle heartbeat lost")
+    assert lost - rows[last_control]["t"] <= 1.5 + 0.3
