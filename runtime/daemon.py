@@ -419,7 +419,7 @@ class Daemon:
                 return record
             seq, lat, lon = self.targets[self.target_i]
             tn, te = self._to_local(lat, lon)
-        d, b = target_geometry(np.array([x[0]]), np.array([x[1]]), np.array([x[4]]), np.array([tn]),
+        d, b = target_geometry(np.array([x[0]]), np.array([x[1]]), np.array([x[3]]), np.array([tn]),
                                np.array([te]), out=(self._dist, self._bear))
         obs = build_observation(self.lidar[None, :N_RAYS], self.lidar_range, d, b, self.distance_max,
                                 out=self._obs)[0]

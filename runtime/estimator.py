@@ -1,18 +1,21 @@
-"""State estimation: a Kalman filter (filterpy) over position, velocity, heading and yaw rate.
+"""State estimation: an extended Kalman filter (filterpy) over position, speed, heading and yaw rate.
 
-State ``x = [north, east, v_north, v_east, heading, yaw_rate]`` in the local NED frame.
-Motion model: constant velocity in NED and constant yaw rate, driven by white
-acceleration and yaw-acceleration noise. Measurements: GPS position (north, east) at the
-GPS rate, compass heading at the compass rate, each fused when it arrives; the filter
-predicts to each measurement's time and to each control cycle.
+State ``x = [north, east, surge_speed, heading, yaw_rate]`` in the local NED frame. Motion
+model: the boat moves along its heading at its surge speed and turns at its yaw rate,
+``n' = u cos(psi)``, ``e' = u sin(psi)``, ``psi' = r``, with speed and yaw rate as random
+walks (white acceleration and yaw-acceleration noise) and white position noise for what the
+model leaves out (sway, drift in waves and current). Measurements: GPS position at the GPS
+rate and compass heading at the compass rate, fused as they arrive; the filter predicts to
+each measurement's time and to each control cycle.
 
-Why a linear Kalman filter rather than an EKF or UKF: with velocity in NED (not in the
-body frame) both the motion model and the two measurement models are linear, so an EKF's
-Jacobians are these same constant matrices and a UKF's sigma points would reproduce the
-linear result at several times the cost. The one non-linearity, heading wrap-around, is
-handled exactly by wrapping the compass innovation to [-pi, pi) and the heading state
-after each step. (A body-frame surge/sway model would need the EKF; it adds nothing the
-policy uses.)
+Why an EKF: the motion model is non-linear in heading (velocity is the speed rotated by
+the heading), and that coupling is what lets the compass sharpen the velocity estimate in
+turns; a constant-velocity NED model (linear, a plain Kalman filter) lags every turn by
+up to a metre per second at this boat's turn rates. The non-linearity over a 0.1 s step
+is mild (the heading changes by at most ~2 degrees), so the EKF's first-order
+linearisation is accurate and its analytic Jacobians are cheap; a UKF would cost several
+model evaluations per step for no measurable gain here. Heading wrap-around is handled by
+wrapping the compass innovation (filterpy's ``residual``) and the heading state.
 
 Outlier gating: a measurement whose innovation has a squared Mahalanobis distance above
 the chi-square 99.9 % quantile (13.8 for GPS, 2 dof; 10.8 for the compass, 1 dof) is
@@ -26,11 +29,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+from filterpy.kalman import ExtendedKalmanFilter
 
 from sim_fmu.contract import OBS_BEARING, OBS_DISTANCE, OBS_HIGH, OBS_LOW, wrap_pi
 
-N, E, VN, VE, PSI, R = range(6)
+N, E, U, PSI, R = range(5)
 GATE_GPS = 13.82
 """chi-square(2) 99.9 % quantile."""
 GATE_COMPASS = 10.83
@@ -39,10 +42,12 @@ GATE_COMPASS = 10.83
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    accel_noise: float = 1.0
-    """White acceleration noise density (m/s^2 per sqrt(s)): how fast velocity may change."""
-    yaw_accel_noise: float = 0.5
-    """White yaw-acceleration noise density (rad/s^2 per sqrt(s))."""
+    accel_noise: float = 0.5
+    """Surge acceleration noise density (m/s^2 per sqrt(s)): how fast the speed may change."""
+    yaw_accel_noise: float = 0.3
+    """Yaw acceleration noise density (rad/s^2 per sqrt(s))."""
+    drift_noise: float = 0.3
+    """Position noise density (m/s per sqrt(s)) for sway and drift the model leaves out."""
     gps_std_m: float = 0.5
     """GPS position error per axis (1 sigma)."""
     compass_std_rad: float = math.radians(1.0)
@@ -51,20 +56,36 @@ class EstimatorConfig:
     """Half-width of the uncertainty box in standard deviations."""
 
 
+def _heading_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return wrap_pi(np.asarray(a, float) - np.asarray(b, float))
+
+
+class _BoatEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the boat's motion model as its state transition."""
+
+    dt = 0.0
+
+    def predict_x(self, u=0):
+        x, dt = self.x[:, 0], self.dt
+        x[N] += x[U] * math.cos(x[PSI]) * dt
+        x[E] += x[U] * math.sin(x[PSI]) * dt
+        x[PSI] = float(wrap_pi(np.asarray(x[PSI] + x[R] * dt)))
+
+
 class StateEstimator:
     def __init__(self, cfg: EstimatorConfig = EstimatorConfig()):
         self.cfg = cfg
-        self.kf = KalmanFilter(dim_x=6, dim_z=2)
+        self.kf = _BoatEKF(dim_x=5, dim_z=2)
         self.t: float | None = None
         self.has_position = self.has_heading = False
         self.rejected_gps = self.rejected_compass = 0
-        self._H_gps = np.zeros((2, 6))
+        self._H_gps = np.zeros((2, 5))
         self._H_gps[0, N] = self._H_gps[1, E] = 1.0
-        self._H_psi = np.zeros((1, 6))
+        self._H_psi = np.zeros((1, 5))
         self._H_psi[0, PSI] = 1.0
         self._R_gps = np.eye(2) * cfg.gps_std_m**2
         self._R_psi = np.array([[cfg.compass_std_rad**2]])
-        self.kf.P = np.diag([1e4, 1e4, 4.0, 4.0, 10.0, 1.0])
+        self.kf.P = np.diag([1e4, 1e4, 4.0, 10.0, 1.0])
 
     @property
     def ready(self) -> bool:
@@ -78,6 +99,11 @@ class StateEstimator:
     def std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
 
+    @property
+    def velocity_ned(self) -> tuple[float, float]:
+        x = self.x
+        return x[U] * math.cos(x[PSI]), x[U] * math.sin(x[PSI])
+
     def predict(self, t: float) -> None:
         """Advances the state to time ``t`` (s, monotonic); earlier times are ignored."""
         if self.t is None:
@@ -86,15 +112,19 @@ class StateEstimator:
         dt = t - self.t
         if dt <= 0:
             return
-        F = np.eye(6)
-        F[N, VN] = F[E, VE] = F[PSI, R] = dt
-        q = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
-        Q = np.zeros((6, 6))
-        for (i, j), s in (((N, VN), self.cfg.accel_noise), ((E, VE), self.cfg.accel_noise),
-                          ((PSI, R), self.cfg.yaw_accel_noise)):
-            Q[np.ix_([i, j], [i, j])] = q * s**2
-        self.kf.predict(F=F, Q=Q)
-        self.kf.x[PSI, 0] = float(wrap_pi(np.asarray(self.kf.x[PSI, 0])))
+        x, c = self.x, self.cfg
+        cs, sn = math.cos(x[PSI]), math.sin(x[PSI])
+        F = np.eye(5)
+        F[N, U], F[N, PSI] = cs * dt, -x[U] * sn * dt
+        F[E, U], F[E, PSI] = sn * dt, x[U] * cs * dt
+        F[PSI, R] = dt
+        Q = np.zeros((5, 5))
+        Q[N, N] = Q[E, E] = c.drift_noise**2 * dt
+        Q[U, U] = c.accel_noise**2 * dt
+        q = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]) * c.yaw_accel_noise**2
+        Q[np.ix_([PSI, R], [PSI, R])] = q
+        self.kf.dt, self.kf.F, self.kf.Q = dt, F, Q
+        self.kf.predict()
         self.t = t
 
     def _gate(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float) -> bool:
@@ -113,8 +143,8 @@ class StateEstimator:
         if not self._gate(z - self.x[[N, E]], self._H_gps, self._R_gps, GATE_GPS):
             self.rejected_gps += 1
             return False
-        self.kf.dim_z = 2  # filterpy shapes z by dim_z; the two sensors differ
-        self.kf.update(z.reshape(2, 1), R=self._R_gps, H=self._H_gps)
+        H = self._H_gps
+        self.kf.update(z.reshape(2, 1), lambda _x: H, lambda x: H @ x, R=self._R_gps)
         return True
 
     def update_compass(self, t: float, heading_rad: float) -> bool:
@@ -125,13 +155,13 @@ class StateEstimator:
             self.kf.P[PSI, PSI] = self.cfg.compass_std_rad**2
             self.has_heading = True
             return True
-        innov = float(wrap_pi(np.asarray(heading_rad - self.x[PSI])))
+        innov = float(_heading_residual(heading_rad, self.x[PSI]))
         if not self._gate(np.array([innov]), self._H_psi, self._R_psi, GATE_COMPASS):
             self.rejected_compass += 1
             return False
-        # Wrapped innovation: feed z = prediction + innovation so filterpy's z - Hx is the wrapped one.
-        self.kf.dim_z = 1
-        self.kf.update(np.array([[self.x[PSI] + innov]]), R=self._R_psi, H=self._H_psi)
+        H = self._H_psi
+        self.kf.update(np.array([[heading_rad]]), lambda _x: H, lambda x: H @ x, R=self._R_psi,
+                       residual=_heading_residual)
         self.kf.x[PSI, 0] = float(wrap_pi(np.asarray(self.kf.x[PSI, 0])))
         return True
 

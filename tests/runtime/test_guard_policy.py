@@ -1,0 +1,123 @@
+"""The shield guard's replacements, the policy loader's contract checks, the config loader."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from runtime.daemon import RuntimeConfig, load_mission
+from runtime.guard import ShieldGuard
+from runtime.policy import Policy, PolicyError
+from runtime.reference_policy import write_reference_policy
+from shield.index import IndexTree, ShieldIndex
+
+CONT = Path(__file__).resolve().parents[2] / "shield" / "properties" / "paper_continuous.toml"
+
+
+def _tree(name, clauses, forbidden=(), n_outputs=2, bad=True):
+    # A one-leaf tree over the whole domain, labelled violated or holds.
+    from shield.bab import Label
+
+    label = int(Label.VIOLATED if bad else Label.HOLDS)
+    types = {"i": np.int32, "d": np.float64, "B": np.uint8}
+
+    def mv(fmt, vals):
+        return memoryview(np.asarray(vals, types[fmt]).tobytes()).cast(fmt)
+
+    return IndexTree(name, clauses, n_outputs, tuple(forbidden), [([0.0] * 16 + [-1.0], [1.0] * 17)], "violated",
+                     0.0, 1.0, mv("i", [-1]), mv("i", [-1]), mv("d", [0.0]), mv("B", [label]), mv("B", [int(bad)]))
+
+
+def test_discrete_guard_takes_the_best_allowed_action():
+    from shield.bab import Label
+
+    t = _tree("no_left", [], forbidden=(4, 5, 6), n_outputs=7)
+    assert Label(t.label[0]) is Label.VIOLATED
+    g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [t]), discrete=True)
+    obs = np.full(17, 0.5, np.float32)
+    trees = g.in_force(obs, obs, obs)
+    q = np.array([0.1, 0.5, 0.2, 0.3, 0.9, 0.8, 0.0])
+    a, v = g.check_discrete(q, 4, trees)
+    assert (a, v.replaced, v.in_force) == (1, True, ["no_left"])
+    a, v = g.check_discrete(q, 3, trees)
+    assert (a, v.replaced) == (3, False)
+
+
+def test_proven_regions_are_not_in_force():
+    t = _tree("p", [], forbidden=(0,), n_outputs=7, bad=False)
+    g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [t]), discrete=True)
+    obs = np.full(17, 0.5, np.float32)
+    assert g.in_force(obs, obs, obs) == []
+
+
+def test_continuous_guard_moves_to_the_nearest_allowed_command():
+    from shield.spec import load_spec
+
+    specs = {s.name: s for s in load_spec(CONT, None, 2)}
+    rng = np.random.default_rng(0)
+    grid = np.array(list(itertools.product(np.linspace(0, 1, 201), repeat=2)))
+    for name in ("theta0", "theta1", "theta2"):
+        clauses = [{"C": c.C.tolist(), "d": c.d.tolist()} for c in specs[name].clauses]
+        g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [_tree(name, clauses)]), discrete=False)
+        ok = ~np.array([g._violates(clauses, y) for y in grid])
+        for _ in range(20):
+            y = rng.uniform(0, 1, 2)
+            out, v = g.check_continuous(y, g.index.trees)
+            assert not g._violates(clauses, out) and np.all((out >= 0) & (out <= 1))
+            if v.replaced:
+                best = np.min(np.linalg.norm(grid[ok] - y, axis=1))
+                assert np.linalg.norm(out - y) <= best + 0.01, (name, y, out)
+            else:
+                assert np.array_equal(out, y)
+
+
+def test_policy_contract_is_checked(tmp_path):
+    with pytest.raises(PolicyError, match="does not exist"):
+        Policy(tmp_path / "none.onnx")
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not an onnx file")
+    with pytest.raises(PolicyError, match="not a loadable ONNX model"):
+        Policy(bad)
+    p = Policy(write_reference_policy(tmp_path / "r.onnx", True))
+    assert p.discrete and not p.recurrent and p.observation_meta["lidar_range_m"] == 10.0
+    d = p.decide(np.array([1.0] * 15 + [0.3, 0.25], np.float32))
+    assert d.action in (0, 1, 2)  # target to starboard, nothing near: turn right
+
+
+def test_recurrent_policy_state_is_carried_and_reset(tmp_path):
+    torch = pytest.importorskip("torch")
+    from training.export import export_policy, policy_metadata
+    from training.nets import Arch, QNet
+
+    torch.manual_seed(0)
+    net = QNet(Arch.LSTM)
+    path = export_policy(net, tmp_path / "lstm.onnx", policy_metadata(net, "rainbow", 0, "test"))
+    p = Policy(path)
+    obs = np.random.default_rng(1).uniform(0, 1, (5, 17)).astype(np.float32)
+    outs = [p.evaluate(o) for o in obs]
+    state = None
+    ref = []
+    with torch.no_grad():
+        for o in obs:
+            y, state = net(torch.as_tensor(o[None]), state)
+            ref.append(y[0].numpy())
+    assert np.allclose(outs, ref, atol=1e-5)
+    p.reset()
+    assert np.allclose(p.evaluate(obs[0]), ref[0], atol=1e-5)
+
+
+def test_config_and_mission_errors_name_the_problem(tmp_path):
+    c = tmp_path / "c.toml"
+    c.write_text("sysid = 245\nbogus = 1\n")
+    with pytest.raises(ValueError, match="unknown key"):
+        RuntimeConfig.load(c)
+    c.write_text("gps_max_age_s = -1\n")
+    with pytest.raises(ValueError, match="gps_max_age_s"):
+        RuntimeConfig.load(c)
+    m = tmp_path / "m.json"
+    m.write_text('{"targets": [[45.4, 10.7], [95.0, 1.0]]}')
+    with pytest.raises(ValueError, match=r"targets\[1\]"):
+        load_mission(m)
