@@ -115,6 +115,13 @@ def _cmd_bench_sitl(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_runtime(args: argparse.Namespace) -> int:
+    from runtime.bench import run_runtime_bench, table
+
+    print(table(run_runtime_bench(args.cycles, args.verify_timeout)))
+    return 0
+
+
 def _cmd_bench_verify(args: argparse.Namespace) -> int:
     from shield.bab import Method
     from shield.bench_verify import run
@@ -136,7 +143,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     cfg = RuntimeConfig.load(args.config, sysid=args.sysid)
     s = run_daemon(args.mavlink, args.policy, args.shield, cfg, mission=args.mission, signing_key=args.signing_key,
-                   log_dir=args.log_dir, lockstep=args.lockstep, duration_s=args.duration)
+                   log_dir=args.log_dir, lockstep=args.lockstep, duration_s=args.duration,
+                   max_cycles=args.max_cycles, exit_when_done=args.exit_when_done)
     return 0 if not s["failsafe_events"] or s["control_cycles"] else 1
 
 
@@ -246,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (default: 60)")
     bs.add_argument("--scenario", default="evaluation", help="scenario (default: evaluation)")
     bs.set_defaults(func=_cmd_bench_sitl)
+    br = bsub.add_parser("runtime", help="daemon cycle latency (p50/p99/max, split) and memory vs a lock-step SITL")
+    br.add_argument("--cycles", type=_positive_int, default=10_000, help="control cycles (default: 10000)")
+    br.add_argument("--verify-timeout", type=float, default=20.0, help="seconds per property for the index")
+    br.set_defaults(func=_cmd_bench_runtime)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)
@@ -342,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "runtime_logs)")
     r.add_argument("--lockstep", action="store_true", help="one cycle per TIMESYNC of a lock-step SITL")
     r.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    r.add_argument("--max-cycles", type=_positive_int, default=None, help="stop after this many cycles")
+    r.add_argument("--exit-when-done", action="store_true", help="stop when the last target is reached")
     r.set_defaults(func=_cmd_run)
 
     d = sub.add_parser("demo", help="run a simulated tour and write a trajectory plot")
@@ -372,21 +386,18 @@ def _non_negative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
+_OUR_PACKAGES = ("aquashield", "sim_fmu", "shield", "training", "runtime")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from runtime.policy import PolicyError
-    from shield.index import IndexFileError
-    from shield.network import NetworkError
-    from shield.spec import SpecError
-    from sim_fmu.build import BuildError
-    from sim_fmu.fmu import FmuError
-    from sim_fmu.scenario import ScenarioError
-    from training.errors import ExportError, TrainError
-
     try:
         return args.func(args)
-    except (ScenarioError, FmuError, BuildError, NetworkError, SpecError, IndexFileError, TrainError, ExportError,
-            PolicyError, ValueError, FileNotFoundError) as e:
+    except (ValueError, RuntimeError, FileNotFoundError) as e:
+        # Our error types (ScenarioError, FmuError, SpecError, PolicyError, TrainError, ...) all derive from
+        # ValueError or RuntimeError and name the value and the fix; a RuntimeError from elsewhere is a bug.
+        if isinstance(e, RuntimeError) and type(e).__module__.split(".")[0] not in _OUR_PACKAGES:
+            raise
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -47,6 +47,17 @@ from sim_fmu.geodesy import geodetic_to_ned
 MANUAL, HOLD = 0, 4
 
 
+def _rss_mb() -> float:
+    """This process's resident memory (Linux /proc; NaN elsewhere)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
 @dataclass(frozen=True)
 class RuntimeConfig:
     """Daemon settings; ``--config FILE`` (TOML, keys as below) overrides the defaults."""
@@ -556,7 +567,8 @@ class Daemon:
         s = asdict(self.stats)
         s.pop("latency_ms")
         s.update(latency_ms=pct, link=self.link.counters.as_dict(), targets=len(self.targets),
-                 rejected_gps=self.est.rejected_gps, rejected_compass=self.est.rejected_compass)
+                 rejected_gps=self.est.rejected_gps, rejected_compass=self.est.rejected_compass,
+                 rss_mb=_rss_mb(), torch_imported="torch" in sys.modules)
         return s
 
     def close(self) -> None:
@@ -564,10 +576,11 @@ class Daemon:
 
 
 def run_daemon(mavlink_url: str, policy: str, shield: str | None, cfg: RuntimeConfig, **kw) -> dict:
-    duration = kw.pop("duration_s", None)
+    run_kw = {k: kw.pop(k, None) for k in ("duration_s", "max_cycles")}
+    run_kw["exit_when_done"] = bool(kw.pop("exit_when_done", False))
     d = Daemon(mavlink_url, policy, shield, cfg, **kw)
     try:
-        s = d.run(duration)
+        s = d.run(**run_kw)
     finally:
         d.close()
     print("runtime: summary " + json.dumps(s), flush=True)

@@ -7,8 +7,16 @@
 - :mod:`sim_fmu.scenario`: scenarios as validated TOML data.
 """
 
-from sim_fmu.contract import Action, ActionMode
-from sim_fmu.fmu import BatchFmu, FmuError
-from sim_fmu.scenario import Scenario, ScenarioError, load_scenario
 
-__all__ = ["Action", "ActionMode", "BatchFmu", "FmuError", "Scenario", "ScenarioError", "load_scenario"]
+import importlib
+
+_EXPORTS = {"Action": "contract", "ActionMode": "contract", "BatchFmu": "fmu", "FmuError": "fmu",
+            "Scenario": "scenario", "ScenarioError": "scenario", "load_scenario": "scenario"}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    # Lazy, so that the onboard runtime importing sim_fmu.contract does not load FMPy.
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"sim_fmu.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'sim_fmu' has no attribute {name!r}")

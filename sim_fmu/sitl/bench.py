@@ -20,6 +20,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 
+class BenchError(RuntimeError):
+    """The SITL under test stopped answering."""
+
+
 @dataclass(frozen=True)
 class SitlBenchResult:
     simulated_s: float
@@ -59,7 +63,7 @@ def run_sitl_bench(seconds: float = 60.0, scenario: str = "evaluation") -> SitlB
         deadline = time.monotonic() + 120 + 10 * seconds
         while answered < frames:
             if time.monotonic() > deadline or proc.poll() is not None:
-                raise RuntimeError(f"the SITL stopped answering after {answered} frames: "
+                raise BenchError(f"the SITL stopped answering after {answered} frames: "
                                    f"{proc.stderr.read().decode() if proc.poll() is not None else 'time-out'}")
             m = client.recv_match(blocking=True, timeout=1.0)
             if m is None:

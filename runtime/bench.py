@@ -1,0 +1,110 @@
+"""``aquashield bench runtime``: the daemon's cycle latency and memory against a lock-step SITL.
+
+The SITL and the daemon (``aquashield run --lockstep``) run as their own processes on the
+evaluation scenario, with the hand-written reference policy and its shield index (built
+with ``aquashield verify`` beforehand); this process arms the vehicle like a ground
+station and samples the daemon's resident memory. Each cycle's latency runs from the
+arrival of the frame's newest sensor packet to the send of its motor command, split into
+filter (prediction, observation), policy (onnxruntime), shield (uncertainty box and index
+queries) and I/O (target logic, encoding and sending), as the daemon's summary reports them.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from runtime.reference_policy import write_reference_policy
+
+
+class BenchError(RuntimeError):
+    """A part of the benchmark did not start or failed; the message says which."""
+
+
+PROPERTIES = Path(__file__).resolve().parents[1] / "shield" / "properties" / "paper_discrete.toml"
+
+
+def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> dict:
+    from pymavlink import mavutil
+
+    from sim_fmu.geodesy import ned_to_geodetic
+    from sim_fmu.scenario import load_scenario
+    from sim_fmu.sitl.bench import _free_port
+
+    sc = load_scenario("evaluation")
+    work = Path(tempfile.mkdtemp(prefix="aquashield-bench-runtime-"))
+    policy = write_reference_policy(work / "reference.onnx", True, distance_max_m=sc.distance_normaliser_m)
+    index = work / "reference.shield"
+    subprocess.run([sys.executable, "-m", "aquashield.cli", "verify", str(policy), str(PROPERTIES), "--index",
+                    str(index), "--timeout", str(verify_timeout_s), "--samples", "0"], check=False,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    if not index.exists():
+        raise BenchError(f"verification did not write {index}")
+    o = sc.sensors
+    tour = [list(ned_to_geodetic(n, e, o.origin_lat_deg, o.origin_lon_deg)) for n, e in sc.targets.points]
+    (work / "mission.json").write_text(json.dumps({"targets": tour * 50}))
+    port = _free_port()
+    # The SITL listens (udpin) so that both the daemon and this process, the ground station, reach it.
+    sitl = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--mavlink", f"udpin:127.0.0.1:{port}",
+                             "--speed", "lockstep", "--param", "MAV_GCS_SYSID=245", "--tlog", "",
+                             "--status-every", "0", "--lockstep-timeout", "0"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, dialect="ardupilotmega")
+    daemon = None
+    try:
+        deadline = time.monotonic() + 60
+        while True:  # heartbeats until the SITL, once up, has heard of us (lock-step: it answers with TIMESYNC)
+            if time.monotonic() > deadline or sitl.poll() is not None:
+                why = sitl.stderr.read().decode()[-2000:] if sitl.poll() is not None else "no answer in 60 s"
+                raise BenchError(f"the SITL did not start: {why}")
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+            if gcs.recv_match(type="TIMESYNC", blocking=True, timeout=0.5) is not None:
+                break
+        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # arm, as a ground station would
+        daemon = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "run", "--mavlink",
+                                   f"udpout:127.0.0.1:{port}", "--policy", str(policy), "--shield", str(index),
+                                   "--mission", str(work / "mission.json"), "--log-dir", str(work / "logs"),
+                                   "--lockstep", "--max-cycles", str(cycles + 10)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        wall0 = time.perf_counter()
+        peak = 0.0
+        while daemon.poll() is None:
+            gcs.recv_match(blocking=False)  # keep the socket drained
+            try:
+                status = Path(f"/proc/{daemon.pid}/status").read_text()
+                peak = max(peak, int(next(x for x in status.splitlines() if x.startswith("VmRSS:")).split()[1]) / 1024)
+            except (OSError, StopIteration):
+                pass
+            time.sleep(0.2)
+        wall = time.perf_counter() - wall0
+        if daemon.returncode != 0:
+            raise BenchError(f"the daemon failed: {daemon.stderr.read().decode()[-2000:]}")
+    finally:
+        for p in (daemon, sitl):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(timeout=10)
+        gcs.close()
+    s = json.loads((work / "logs" / "summary.json").read_text())
+    return {"cycles": s["control_cycles"], "wall_s": wall, "latency_ms": s["latency_ms"], "rss_mb": s["rss_mb"],
+            "peak_rss_mb": peak, "torch_imported": s["torch_imported"], "deadline_misses": s["deadline_misses"],
+            "interventions": s["interventions"], "targets_reached": s["targets_reached"],
+            "failsafe_cycles": s["failsafe_cycles"]}
+
+
+def table(r: dict) -> str:
+    lines = [f"runtime daemon (its own process), {r['cycles']} lock-step control cycles in {r['wall_s']:.1f} s "
+             f"(reference policy + shield index, evaluation scenario)",
+             "  latency (ms, sensor packet arrival -> motor command sent):",
+             "    part      p50      p99      max"]
+    for name, v in r["latency_ms"].items():
+        lines.append(f"    {name:<7} {v['p50']:7.3f}  {v['p99']:7.3f}  {v['max']:7.3f}")
+    lines.append(f"  resident memory {r['rss_mb']:.0f} MB at the end (peak sampled {r['peak_rss_mb']:.0f} MB); "
+                 f"torch imported: {r['torch_imported']}")
+    lines.append(f"  deadline misses {r['deadline_misses']}; shield interventions {r['interventions']}; "
+                 f"targets reached {r['targets_reached']}; failsafe cycles {r['failsafe_cycles']}")
+    return "\n".join(lines)
