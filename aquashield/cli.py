@@ -148,11 +148,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if not s["failsafe_events"] or s["control_cycles"] else 1
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
+def _cmd_tour(args: argparse.Namespace) -> int:
     from sim_fmu.demo import run_demo
 
     summary = run_demo(args.out, args.scenario, args.episodes, args.seed, progress=not args.quiet)
     print(summary.text())
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from aquashield.demo import DemoConfig, run_demo
+
+    s = run_demo(DemoConfig(args.policy, args.scenario, not args.no_shield, Path(args.out), args.seed,
+                            args.max_minutes, args.targets))
+    print(s.text())
+    print(f"report: {s.out}/report.md, trajectory: {s.out}/trajectory.png")
     return 0
 
 
@@ -202,7 +212,8 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                      tlog=None if args.tlog == "" else Path(args.tlog), duration_s=args.duration,
                      status_every_s=args.status_every, status_file=Path(args.status_file) if args.status_file else None,
                      lockstep_timeout_s=args.lockstep_timeout,
-                     signing_key=load_signing_key(args.signing_key) if args.signing_key else None)
+                     signing_key=load_signing_key(args.signing_key) if args.signing_key else None,
+                     start=tuple(args.start) if args.start else None)
     try:
         run_sitl(cfg)
     except ParamError as e:
@@ -334,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="fault: constant GPS position error")
     st.add_argument("--lidar-bias", type=float, default=None, help="fault: constant lidar range error (m)")
     st.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (32 bytes or 64 hex digits)")
+    st.add_argument("--start", type=float, nargs=3, metavar=("NORTH_M", "EAST_M", "HEADING_DEG"), default=None,
+                    help="start pose (default: the scenario's)")
     st.add_argument("--ardupilot-json", action="store_true",
                     help="serve the boat as ArduPilot SITL's JSON physics backend instead (servo packets on UDP)")
     st.add_argument("--json-port", type=int, default=9002, help="UDP port of the JSON backend (default: 9002)")
@@ -358,12 +371,27 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--exit-when-done", action="store_true", help="stop when the last target is reached")
     r.set_defaults(func=_cmd_run)
 
-    d = sub.add_parser("demo", help="run a simulated tour and write a trajectory plot")
+    d = sub.add_parser("tour", help="SITL-free: the baseline planner tours a scenario; trajectory plot")
     d.add_argument("--scenario", default="evaluation", help="scenario name or TOML path (default: evaluation)")
     d.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default: one tour of the targets)")
     d.add_argument("--seed", type=int, default=0, help="seed of the run (default: 0)")
-    d.add_argument("--out", default="demo_output", help="output folder (default: demo_output)")
+    d.add_argument("--out", default="tour_output", help="output folder (default: tour_output)")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=_cmd_tour)
+
+    d = sub.add_parser("demo", help="the main job: a shielded mission in SITL over MAVLink (SITL and daemon processes)",
+                       description="Starts the SITL and the onboard daemon as processes on loopback, uploads the "
+                       "scenario's targets with the mission protocol, sails them behind the shield and writes a "
+                       "summary, a trajectory plot, the logs and a report.")
+    d.add_argument("--policy", default="discrete", help="discrete or continuous (the shipped trained policies), "
+                   "reference (hand-written), or an ONNX path (its index: the same name with .shield)")
+    d.add_argument("--scenario", default="test", help="scenario with fixed targets (default: test, unseen in training)")
+    d.add_argument("--no-shield", action="store_true", help="the same mission without the shield, to compare")
+    d.add_argument("--out", default="demo_output", help="output folder (default: demo_output)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the sea and sensors (default: 0)")
+    d.add_argument("--max-minutes", type=float, default=15.0, help="simulated minutes before giving up")
+    d.add_argument("--targets", type=_positive_int, default=10,
+                   help="mission length when the scenario draws random targets (default: 10)")
     d.set_defaults(func=_cmd_demo)
     return p
 

@@ -267,7 +267,10 @@ class Daemon:
             self._pending_sync = m
             self._sim_t = m.ts1 * 1e-9
         elif kind == "HEARTBEAT" and v:
+            first = self.t_heartbeat == -math.inf
             self.t_heartbeat = t
+            if first:  # the vehicle is there: ask for the pairing parameter and the mission at once
+                self._on_vehicle_found()
             self.vehicle_mode = m.custom_mode
             self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         elif kind == "HOME_POSITION" and v and self.origin is None:
@@ -308,6 +311,14 @@ class Daemon:
         elif kind == "MISSION_ITEM_INT" and v and self._mission_dl is not None:
             self._mission_dl["items"][m.seq] = m
             self._request_next_item()
+
+    def _on_vehicle_found(self) -> None:
+        mav = self.link.mav
+        if self.cfg.check_pairing and self.paired is None:
+            self.link.send(mav.param_request_read_encode(self.cfg.vehicle_sysid, 1, b"MAV_GCS_SYSID", -1))
+        if not self.targets and self._mission_dl is None and self.mission_file is None:
+            self._mission_dl = {"count": 0, "items": {}, "asked": time.monotonic()}
+            self.link.send(mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
 
     def _live_target(self, lat: float, lon: float) -> None:
         if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
@@ -435,12 +446,15 @@ class Daemon:
         obs = build_observation(self.lidar[None, :N_RAYS], self.lidar_range, d, b, self.distance_max,
                                 out=self._obs)[0]
         t2 = time.perf_counter()
+        state = self.policy.state_vector() if self.guard is not None else None
         dec = self.policy.decide(obs)
         t3 = time.perf_counter()
         action, motors, verdict = dec.action, dec.motors, None
         if self.guard is not None:
             lo, hi = observation_box(obs, self.est, (tn, te), self.distance_max, self.cfg.lidar_halfwidth)
-            trees = self.guard.in_force(obs, lo, hi)
+            # A recurrent policy's index is over (observation, state): the state is known exactly.
+            trees = self.guard.in_force(np.concatenate([obs, state]), np.concatenate([lo, state]),
+                                        np.concatenate([hi, state]))
             self.guard.checks += 1
             if self.policy.discrete:
                 action, verdict = self.guard.check_discrete(dec.q, dec.action, trees)
@@ -459,7 +473,8 @@ class Daemon:
         self.stats.latency_ms.append((total, (t2 - t0) * 1e3, (t3 - t2) * 1e3, (t4 - t3) * 1e3,
                                       ((t1 - t0) + (t5 - t4)) * 1e3))
         self.stats.control_cycles += 1
-        record.update(state="control", target=seq, obs=[round(float(v), 4) for v in obs],
+        record.update(state="control", target=seq, pos=[round(float(x[0]), 2), round(float(x[1]), 2)],
+                      obs=[round(float(v), 4) for v in obs],
                       action=action, motors=[round(float(v), 4) for v in motors],
                       shield=None if verdict is None else {"in_force": verdict.in_force, "replaced": verdict.replaced},
                       latency_ms=round(total, 3))
@@ -481,11 +496,6 @@ class Daemon:
             if self.cfg.check_pairing and self.paired is None:
                 self.link.send(self.link.mav.param_request_read_encode(self.cfg.vehicle_sysid, 1,
                                                                         b"MAV_GCS_SYSID", -1))
-            if not self.targets and self._mission_dl is None and self.mission_file is None \
-                    and self.t_heartbeat > -math.inf and not state.get("asked_mission"):
-                self._mission_dl = {"count": 0, "items": {}, "asked": wall}
-                state["asked_mission"] = True
-                self.link.send(self.link.mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
             if self._mission_dl is not None and wall - self._mission_dl["asked"] > 2.0:
                 if self._mission_dl["count"]:
                     self._request_next_item()
@@ -568,7 +578,8 @@ class Daemon:
         s.pop("latency_ms")
         s.update(latency_ms=pct, link=self.link.counters.as_dict(), targets=len(self.targets),
                  rejected_gps=self.est.rejected_gps, rejected_compass=self.est.rejected_compass,
-                 rss_mb=_rss_mb(), torch_imported="torch" in sys.modules)
+                 rss_mb=_rss_mb(), torch_imported="torch" in sys.modules, origin=self.origin,
+                 reached=[seq for seq, _, _ in self.targets[:self.target_i]])
         return s
 
     def close(self) -> None:

@@ -55,10 +55,14 @@ class ShieldGuard:
         return any(all(lo[i] <= x[i] <= hi[i] for i in range(len(x))) for lo, hi in t.roots)
 
     def in_force(self, obs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list:
-        """Trees whose precondition holds at ``obs`` and whose region around it is not proven safe."""
+        """Trees whose precondition holds at ``obs`` and whose region around it is not proven safe.
+        For a recurrent policy ``obs``, ``lo`` and ``hi`` carry the state after the observation."""
         out = []
         x, a, b = obs.tolist(), lo.tolist(), hi.tolist()
         for t in self.index.trees:
+            if len(t.roots[0][0]) != len(x):
+                raise ValueError(f"{self.index.path}: property {t.property} is over {len(t.roots[0][0])} inputs, "
+                                 f"the policy's query has {len(x)}; was the index built for this policy?")
             if not self._inside(t, x):
                 continue
             if t.box_touches_bad(a, b):  # the box contains obs, so this covers obs's own leaf

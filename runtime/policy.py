@@ -90,6 +90,14 @@ class Policy:
         for _ in range(warmup):
             self.evaluate(np.full(N_OBS, 0.5, np.float32), advance=False)
 
+    def state_vector(self) -> np.ndarray:
+        """The recurrent state the next decision starts from, in the network's input order after
+        ``obs`` (how the verifier extends a property's input box); empty for feed-forward policies."""
+        if not self.recurrent:
+            return np.zeros(0, np.float32)
+        parts = {"h_in": self.h[0], "c_in": self.c[0]}
+        return np.concatenate([parts[i.name] for i in self.session.get_inputs() if i.name in parts])
+
     def reset(self) -> None:
         """Zeroes the recurrent state (a new episode: a new target)."""
         if self.recurrent:

@@ -96,3 +96,38 @@ def plot_trajectories(path: str | Path, scenario: Scenario, trajectories: Sequen
     fig.savefig(tmp, format="png")
     tmp.replace(path)
     return path
+
+
+SHIELD_COLOURS = {"policy": "#2a9d8f", "shield in force": "#e9c46a", "shield replaced": "#d62828",
+                  "failsafe": "#6c757d"}
+"""Path colours of :func:`plot_shielded_path` by cycle state."""
+
+
+def plot_shielded_path(path: str | Path, scenario: Scenario, points: np.ndarray, states: Sequence[str],
+                       targets: Sequence[tuple[float, float]], reached: Sequence[bool], title: str) -> Path:
+    """Writes a PNG of one run: the path ``points`` (T, 2) (north, east) coloured by each
+    cycle's state (keys of :data:`SHIELD_COLOURS`), the numbered targets (filled when reached)."""
+    from matplotlib.collections import LineCollection
+
+    fig = _figure(7.0)
+    ax = fig.add_axes((0.1, 0.18, 0.85, 0.75))
+    _draw_arena(ax, scenario)
+    pts = np.asarray(points, float)
+    if len(pts) > 1:
+        segs = np.stack([pts[:-1, ::-1], pts[1:, ::-1]], axis=1)
+        cols = [SHIELD_COLOURS.get(s, "k") for s in states[1:]]
+        ax.add_collection(LineCollection(segs, colors=cols, linewidths=1.8))
+        ax.plot([pts[0, 1]], [pts[0, 0]], "o", color="k", ms=5)
+    for i, ((n, e), hit) in enumerate(zip(targets, reached, strict=True)):
+        ax.plot([e], [n], "*", ms=12, color="#d62828" if hit else "white", mec="#d62828")
+        ax.annotate(str(i + 1), (e, n), textcoords="offset points", xytext=(6, 4), fontsize=8, color="#7a0e12")
+    for name, col in SHIELD_COLOURS.items():
+        ax.plot([], [], color=col, lw=2, label=name)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=4, fontsize=8, frameon=False)
+    ax.set_title(title, fontsize=10, pad=22, loc="left")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png")
+    tmp.replace(path)
+    return path

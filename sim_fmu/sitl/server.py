@@ -77,6 +77,8 @@ class SitlConfig:
     """Lock-step: give up (and stop) after this long without an answer; 0 = wait forever."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes): sign all output, drop unsigned or badly signed input."""
+    start: tuple[float, float, float] | None = None
+    """Start pose (north m, east m, heading deg); None = the scenario's start."""
 
     def validate(self) -> None:
         if self.speed != "lockstep" and self.speed != "realtime":
@@ -119,7 +121,16 @@ class Sitl:
         params.setdefault("MAV_SYSID", cfg.sysid)
         self.params = ParamStore(params)
         self.sysid = cfg.sysid
-        self.vehicle = Vehicle(self.scenario, self.params, cfg.seed, _start_pose(self.scenario, cfg.seed), faults)
+        if cfg.start is not None:
+            n, e, h = cfg.start
+            clear = float(self.scenario.point_clearance(np.array([n]), np.array([e]))[0])
+            if clear < 1.2:
+                raise ValueError(f"start ({n}, {e}) leaves the hull touching an obstacle or wall "
+                                 f"(clearance {clear:.2f} m); pick a point at least 1.2 m clear")
+            pose = (n, e, math.radians(h))
+        else:
+            pose = _start_pose(self.scenario, cfg.seed)
+        self.vehicle = Vehicle(self.scenario, self.params, cfg.seed, pose, faults)
         self.link = Link(cfg.mavlink, cfg.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, faults, cfg.seed, cfg.tlog,
                          cfg.signing_key)
         self.mav = self.link.conn.mav

@@ -20,7 +20,7 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 def test_help_lists_the_subcommands():
     out = run("--help")
     assert out.returncode == 0
-    for cmd in ("fmu", "bench", "demo", "train", "verify"):
+    for cmd in ("fmu", "bench", "demo", "tour", "train", "verify", "sitl", "run"):
         assert cmd in out.stdout
 
 
@@ -40,7 +40,7 @@ def test_fmu_info_prints_parameters_and_boat_variables():
 def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
     out = run("fmu", "build", "--boats", "0")
     assert out.returncode == 2 and "must be at least 1" in out.stderr
-    out = run("demo", "--scenario", "nowhere", "--out", str(tmp_path))
+    out = run("tour", "--scenario", "nowhere", "--out", str(tmp_path))
     assert out.returncode == 2 and "no scenario named 'nowhere'" in out.stderr
     assert "Traceback" not in out.stderr
 
@@ -54,8 +54,8 @@ def test_bench_sim_prints_all_four_figures_and_the_ratio():
 
 
 @pytest.mark.slow
-def test_demo_writes_a_summary_and_a_trajectory_png(tmp_path):
-    out = run("demo", "--out", str(tmp_path), "--episodes", "3", "--quiet")
+def test_tour_writes_a_summary_and_a_trajectory_png(tmp_path):
+    out = run("tour", "--out", str(tmp_path), "--episodes", "3", "--quiet")
     assert out.returncode == 0, out.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["episodes"] == 3

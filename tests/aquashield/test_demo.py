@@ -1,0 +1,44 @@
+"""The main job end to end: SITL and daemon processes, mission upload, summary, plot, report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from aquashield.cli import main
+
+HARBOUR = Path(__file__).resolve().parents[1] / "runtime" / "harbour.toml"
+
+
+@pytest.mark.slow
+def test_short_demo_mission_reaches_every_target_and_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--policy", "reference", "--scenario", str(HARBOUR), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "5/5 targets reached, 0 collisions" in text
+    s = json.loads((out / "summary.json").read_text())
+    assert s["targets_reached"] == s["targets"] == 5 and s["collisions"] == 0 and s["shield"] is True
+    assert s["deadline_misses"] == 0 and s["latency_p99_ms"] < 100
+    png = (out / "trajectory.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 20_000
+    report = (out / "report.md").read_text()
+    assert "| targets reached | 5 / 5 |" in report and "![trajectory](trajectory.png)" in report
+    rows = [json.loads(x) for x in (out / "runtime" / "decisions.jsonl").read_text().splitlines()]
+    assert sum(r["state"] == "control" for r in rows) > 300
+    for tlog in (out / "sitl.tlog", out / "runtime" / "runtime.tlog"):
+        assert tlog.stat().st_size > 10_000
+    # The mission went through the mission protocol: the vehicle's tlog holds the upload.
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(out / "sitl.tlog"), dialect="ardupilotmega")
+    kinds = set()
+    while (m := log.recv_match()) is not None:
+        kinds.add(m.get_type())
+    assert {"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_REQUEST_LIST", "RC_CHANNELS_OVERRIDE"} <= kinds
+
+
+def test_demo_refuses_a_missing_policy(tmp_path, capsys):
+    assert main(["demo", "--policy", str(tmp_path / "none.onnx"), "--out", str(tmp_path)]) == 2
+    assert "no such file" in capsys.readouterr().err

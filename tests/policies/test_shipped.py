@@ -1,0 +1,38 @@
+"""The shipped policies: their indexes belong to them, their provenance is complete, and they
+still reach the recorded success rate on the unseen test scenario."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+
+from shield.index import load_index
+
+POLICIES = Path(__file__).resolve().parents[2] / "policies"
+
+
+@pytest.mark.parametrize("name", ["discrete", "continuous"])
+def test_index_and_provenance_match_the_model(name):
+    onnx_path = POLICIES / f"{name}.onnx"
+    sha = hashlib.sha256(onnx_path.read_bytes()).hexdigest()
+    index = load_index(POLICIES / f"{name}.shield", sha)  # refuses an index of another model
+    assert {t.property for t in index.trees} == {"theta0", "theta1", "theta2"}
+    prov = json.loads((POLICIES / f"{name}.provenance.json").read_text())
+    assert prov["onnx_sha256"] == sha
+    for key in ("command", "commit", "seed", "episodes", "wall_clock_s", "test_scenario_targets_unshielded_env"):
+        assert key in prov, key
+    assert prov["algorithm"] == {"discrete": "per", "continuous": "peppo"}[name]
+    assert (POLICIES / f"{name}_report" / "report.md").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["discrete", "continuous"])
+def test_shipped_policy_still_reaches_its_recorded_success_rate(name):
+    from aquashield.evaluate import evaluate_policy
+
+    prov = json.loads((POLICIES / f"{name}.provenance.json").read_text())["test_scenario_targets_unshielded_env"]
+    r = evaluate_policy(POLICIES / f"{name}.onnx", "test", prov["episodes"], 0)
+    assert abs(r["reached"] - prov["reached"]) <= 3, (r, prov)
