@@ -490,6 +490,8 @@ class Daemon:
     def _housekeeping(self, wall: float, state: dict) -> None:
         if wall - state["hb"] >= 1.0:
             state["hb"] = wall
+            if self.link.tlog is not None:
+                self.link.tlog.flush()  # like the decision log: a crash loses at most the last second
             self.link.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                           mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                           mavlink.MAV_STATE_ACTIVE))
@@ -550,6 +552,8 @@ class Daemon:
         finally:
             self._send_motors(np.zeros(2))
             self.decisions.close()
+            if self.link.tlog is not None:
+                self.link.tlog.flush()
         return self.summary()
 
     @property

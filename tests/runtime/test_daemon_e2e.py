@@ -154,3 +154,111 @@ def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
     # The kill is noticed within heartbeat_timeout_s plus a cycle.
     lost = next(r["t"] for r in after if r["reason"] == "vehicle heartbeat lost")
     assert lost - rows[last_control]["t"] <= 1.5 + 0.3
+
+
+def test_mission_item_reached_is_reported_and_lidar_reaches_the_policy_unfiltered(pair):
+    p = pair()
+    lidar_checks = []
+    daemon = p.daemon
+    original = daemon.cycle
+
+    def checked_cycle():
+        rec = original()
+        if rec.get("state") == "control":
+            # The SITL is waiting for this frame's answer: its FMU state is the frame's truth.
+            truth = p.sitl.vehicle.lidar_m() / p.sitl.scenario.sensors.lidar_range_m
+            lidar_checks.append(float(np.max(np.abs(np.asarray(rec["obs"][:15]) - np.clip(truth, 0, 1)))))
+        return rec
+
+    daemon.cycle = checked_cycle
+    s = p.run(duration_s=90, exit_when_done=True)
+    assert s["targets_reached"] == 5
+    assert lidar_checks and max(lidar_checks) < 0.002  # cm rounding and 4-decimal logging only
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(daemon.log_dir / "runtime.tlog"), dialect="ardupilotmega")
+    reached = []
+    while (m := log.recv_match(type="MISSION_ITEM_REACHED")) is not None:
+        reached.append(m.seq)
+    assert reached == [0, 1, 2, 3, 4]
+
+
+def test_decision_log_survives_a_killed_daemon(tmp_path):
+    """SIGKILL the daemon process mid-run: the decision log holds the cycles up to about a second before."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from runtime.reference_policy import write_reference_policy
+    from sim_fmu.scenario import load_scenario
+    from tests.runtime.conftest import HARBOUR, mission_file
+    from tests.sim_fmu.sitl.conftest import free_udp_port
+
+    sc = load_scenario(HARBOUR)
+    port = free_udp_port()
+    policy = write_reference_policy(tmp_path / "ref.onnx", True, distance_max_m=sc.distance_normaliser_m)
+    logs = tmp_path / "logs"
+    daemon = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "run", "--mavlink", f"udpin:127.0.0.1:{port}",
+                               "--policy", str(policy), "--mission", str(mission_file(tmp_path / "m.json", sc)),
+                               "--log-dir", str(logs)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sitl = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--scenario", str(HARBOUR),
+                             "--mavlink", f"udpout:127.0.0.1:{port}", "--param", "MAV_GCS_SYSID=245",
+                             "--tlog", "", "--status-every", "0"], stdout=subprocess.DEVNULL)
+    try:
+        time.sleep(6.0)
+        t_kill = time.monotonic()
+        daemon.send_signal(signal.SIGKILL)
+        daemon.wait(timeout=5)
+    finally:
+        for p in (daemon, sitl):
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=5)
+    rows = [json.loads(x) for x in (logs / "decisions.jsonl").read_text().splitlines() if x.endswith("}")]
+    assert rows, "nothing reached the decision log"
+    # Real-time cycles are stamped with the monotonic clock, the same clock as t_kill.
+    assert t_kill - rows[-1]["t"] < 1.5, (t_kill, rows[-1]["t"])
+
+
+def test_daemon_process_stops_cleanly_on_sigterm(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from runtime.reference_policy import write_reference_policy
+    from tests.sim_fmu.sitl.conftest import free_udp_port
+
+    policy = write_reference_policy(tmp_path / "ref.onnx")
+    logs = tmp_path / "logs"
+    p = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "run", "--mavlink",
+                          f"udpin:127.0.0.1:{free_udp_port()}", "--policy", str(policy), "--log-dir", str(logs)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=20)
+    assert p.returncode in (0, 1), err
+    s = json.loads((logs / "summary.json").read_text())
+    assert s["failsafe_events"][0]["reason"] == "vehicle heartbeat lost" and s["control_cycles"] == 0
+    assert "runtime: summary" in out
+
+
+def test_a_streak_of_missed_deadlines_triggers_the_failsafe(pair):
+    import time
+
+    p = pair()
+    slow = {"n": 0}
+    decide = p.daemon.policy.decide
+
+    def late(obs):
+        slow["n"] += 1
+        if 30 <= slow["n"] < 34:  # four cycles in a row over the 0.1 s budget
+            time.sleep(0.12)
+        return decide(obs)
+
+    p.daemon.policy.decide = late
+    s = p.run(duration_s=30, max_cycles=150)
+    assert s["deadline_misses"] >= 3
+    assert any("missed deadlines in a row" in e["reason"] for e in s["failsafe_events"])
+    assert s["control_cycles"] > 60  # and control resumed afterwards

@@ -121,3 +121,43 @@ def test_config_and_mission_errors_name_the_problem(tmp_path):
     m.write_text('{"targets": [[45.4, 10.7], [95.0, 1.0]]}')
     with pytest.raises(ValueError, match=r"targets\[1\]"):
         load_mission(m)
+
+
+def test_link_converts_units_and_rejects_invalid_or_foreign_packets(tmp_path):
+    import os
+    import socket
+    import time
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from runtime.link import RuntimeLink
+    from tests.sim_fmu.sitl.conftest import free_udp_port
+
+    port = free_udp_port()
+    link = RuntimeLink(f"udpin:127.0.0.1:{port}", 245, 1, (255,))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    stranger = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+    msgs = [vehicle.gps_raw_int_encode(0, 3, 454382000, 106971000, 0, 100, 65535, 0, 0, 12),
+            vehicle.scaled_imu_encode(0, 0, 0, -1000, 0, 0, 0, 0, -200, 400, 0),  # heading 90 deg
+            vehicle.obstacle_distance_encode(0, 0, [250] * 14 + [1001] + [65535] * 57, 13, 10, 1000, 180 / 14,
+                                             -90.0, 12),
+            vehicle.gps_raw_int_encode(0, 3, 954382000, 106971000, 0, 100, 65535, 0, 0, 12),  # latitude 95.4
+            vehicle.obstacle_distance_encode(0, 0, [250] * 72, 5, 10, 1000, 5.0, -90.0, 12),  # another layout
+            ]
+    packets = [bytes(m.pack(vehicle)) for m in msgs] + [bytes(stranger.heartbeat_encode(11, 3, 0, 0, 4).pack(stranger))]
+    for data in packets:
+        sock.sendto(data, ("127.0.0.1", port))
+    time.sleep(0.2)
+    got = link.read()
+    assert link.counters.foreign_source == 1 and len(got) == 5
+    gps, comp, lidar, bad_gps, bad_lidar = got
+    assert link.gps(gps).lat_deg == pytest.approx(45.4382)
+    assert link.compass(comp).heading_rad == pytest.approx(np.pi / 2)
+    scan = link.lidar(lidar).ranges_m
+    assert scan[0] == 2.5 and scan[14] == 10.0  # max_distance + 1 = nothing in range
+    assert link.gps(bad_gps) is None and link.lidar(bad_lidar) is None
+    assert link.counters.invalid_reading == 2
+    sock.close()
+    link.close()

@@ -353,3 +353,13 @@ def test_tcpin_url_serves_a_tcp_client(tmp_path):
         sitl.stop()
         t.join(timeout=10)
         sitl.close()
+
+
+def test_manual_control_drives_the_paddles(sitl_factory):
+    run, client = sitl_factory()
+    client.wait("HEARTBEAT")
+    _arm(client)
+    for _ in range(15):  # y = left paddle, z = right paddle, -1000..1000
+        client.mav.manual_control_send(1, 0, 1000, 250, 0, 0)
+        client.run_frames(1)
+    assert run.sitl.vehicle.motors == pytest.approx([1.0, 0.25])
