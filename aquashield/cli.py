@@ -213,7 +213,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                      status_every_s=args.status_every, status_file=Path(args.status_file) if args.status_file else None,
                      lockstep_timeout_s=args.lockstep_timeout,
                      signing_key=load_signing_key(args.signing_key) if args.signing_key else None,
-                     start=tuple(args.start) if args.start else None)
+                     start=tuple(args.start) if args.start else None, stop_on_collision=args.stop_on_collision)
     try:
         run_sitl(cfg)
     except ParamError as e:
@@ -347,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (32 bytes or 64 hex digits)")
     st.add_argument("--start", type=float, nargs=3, metavar=("NORTH_M", "EAST_M", "HEADING_DEG"), default=None,
                     help="start pose (default: the scenario's)")
+    st.add_argument("--stop-on-collision", action="store_true", help="end the run at the first collision")
     st.add_argument("--ardupilot-json", action="store_true",
                     help="serve the boat as ArduPilot SITL's JSON physics backend instead (servo packets on UDP)")
     st.add_argument("--json-port", type=int, default=9002, help="UDP port of the JSON backend (default: 9002)")

@@ -296,7 +296,8 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
                                  "--start", *(str(v) for v in start),
                                  "--mavlink", f"udpin:127.0.0.1:{port}", "--speed", "lockstep", "--seed",
                                  str(cfg.seed), "--tlog", str(out / "sitl.tlog"), "--status-every", "0.2",
-                                 "--status-file", str(out / "sitl_status.json"), "--lockstep-timeout", "0"],
+                                 "--status-file", str(out / "sitl_status.json"), "--lockstep-timeout", "0",
+                                 "--stop-on-collision"],
                                 stdout=subprocess.DEVNULL, stderr=open(out / "sitl.err", "w"))  # noqa: SIM115
         gcs.setup(targets, home)
         cmd = [sys.executable, "-m", "aquashield.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
@@ -309,12 +310,10 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
         deadline = time.monotonic() + 60 + cfg.max_minutes * 60
         status_path = out / "sitl_status.json"
         while daemon.poll() is None:
-            try:
-                if json.loads(status_path.read_text()).get("collisions", 0) > 0:
-                    break  # a collision ends the mission, as it would on the water
-            except (OSError, ValueError):
-                pass
             if sitl.poll() is not None:
+                status = json.loads(status_path.read_text()) if status_path.exists() else {}
+                if status.get("collisions", 0) > 0:
+                    break  # the SITL ends the mission at a collision, as it would end on the water
                 raise DemoError(f"the SITL stopped (exit {sitl.returncode}); see {out / 'sitl.err'}")
             if time.monotonic() > deadline:
                 raise DemoError(f"the mission did not end within {cfg.max_minutes} minutes of wall-clock")

@@ -317,7 +317,7 @@ class Daemon:
         if self.cfg.check_pairing and self.paired is None:
             self.link.send(mav.param_request_read_encode(self.cfg.vehicle_sysid, 1, b"MAV_GCS_SYSID", -1))
         if not self.targets and self._mission_dl is None and self.mission_file is None:
-            self._mission_dl = {"count": 0, "items": {}, "asked": time.monotonic()}
+            self._mission_dl = {"count": 0, "items": {}, "asked": self.now()}
             self.link.send(mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
 
     def _live_target(self, lat: float, lon: float) -> None:
@@ -334,7 +334,7 @@ class Daemon:
         missing = [s for s in range(dl["count"]) if s not in dl["items"]]
         if missing:
             self.link.send(self.link.mav.mission_request_int_encode(self.cfg.vehicle_sysid, 1, missing[0], 0))
-            dl["asked"] = time.monotonic()
+            dl["asked"] = self.now()
             return
         self.link.send(self.link.mav.mission_ack_encode(self.cfg.vehicle_sysid, 1, mavlink.MAV_MISSION_ACCEPTED, 0))
         items = [dl["items"][s] for s in range(dl["count"])]
@@ -538,7 +538,8 @@ class Daemon:
                     if self.lockstep and self._pending_sync is not None:
                         self._backlog = queue[i + 1:]  # the frame's data is in: its cycle runs first
                         break
-                self._housekeeping(time.monotonic(), state)
+                # Lock-step: the vehicle's clock times heartbeats and retries, so a run is reproducible.
+                self._housekeeping(self.now(), state)
                 if self.lockstep:
                     if self._pending_sync is not None:
                         self._run_cycle()

@@ -79,6 +79,8 @@ class SitlConfig:
     """MAVLink 2 signing key (32 bytes): sign all output, drop unsigned or badly signed input."""
     start: tuple[float, float, float] | None = None
     """Start pose (north m, east m, heading deg); None = the scenario's start."""
+    stop_on_collision: bool = False
+    """End the run at the first collision (the frame of the contact is the last)."""
 
     def validate(self) -> None:
         if self.speed != "lockstep" and self.speed != "realtime":
@@ -581,8 +583,11 @@ class Sitl:
         if poll:
             self._handle_all(self.link.poll(self.time_s))
         self._check_upload_timeout()
+        collisions = self.vehicle.collisions
         ev = self.vehicle.step()
         self.frame += 1
+        if self.cfg.stop_on_collision and self.vehicle.collisions > collisions:
+            self._stop = True
         for seq in ev.reached:
             self.send(self.mav.mission_item_reached_encode(seq))
         for text in ev.texts:
