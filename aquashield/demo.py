@@ -91,6 +91,8 @@ def _resolve_policy(cfg: DemoConfig, out: Path) -> tuple[Path, Path | None, dict
 
         sc = load_scenario(cfg.scenario)
         onnx_path = write_reference_policy(out / "reference.onnx", True, distance_max_m=sc.distance_normaliser_m)
+        if not cfg.shield:
+            return onnx_path, None, {"algorithm": "reference (hand-written)"}
         index = out / "reference.shield"
         props = Path(__file__).resolve().parents[1] / "shield" / "properties" / "paper_discrete.toml"
         subprocess.run([sys.executable, "-m", "aquashield.cli", "verify", str(onnx_path), str(props), "--index",

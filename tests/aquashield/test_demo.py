@@ -42,3 +42,16 @@ def test_short_demo_mission_reaches_every_target_and_writes_its_report(tmp_path,
 def test_demo_refuses_a_missing_policy(tmp_path, capsys):
     assert main(["demo", "--policy", str(tmp_path / "none.onnx"), "--out", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_demo_runs_are_reproducible(tmp_path):
+    from aquashield.demo import DemoConfig, run_demo
+
+    runs = [run_demo(DemoConfig("reference", str(HARBOUR), False, tmp_path / f"run{i}", seed=3)) for i in range(2)]
+    keys = ("targets_reached", "collisions", "shield_interventions", "failsafe_cycles", "simulated_s")
+    assert [getattr(runs[0], k) for k in keys] == [getattr(runs[1], k) for k in keys]
+    a, b = ([json.loads(x) for x in (tmp_path / f"run{i}" / "runtime" / "decisions.jsonl").read_text().splitlines()]
+            for i in range(2))
+    strip = [{k: v for k, v in r.items() if k != "latency_ms"} for r in a]
+    assert strip == [{k: v for k, v in r.items() if k != "latency_ms"} for r in b]
