@@ -75,6 +75,20 @@ def render_frame(scenario: Scenario, trail: Sequence[tuple[float, float]], headi
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
+def _finish(fig, ax, path: str | Path, title: str, legend: dict[str, str], ncol: int) -> Path:
+    """Legend under the arena, title, and an atomic PNG write."""
+    for name, col in legend.items():
+        ax.plot([], [], color=col, lw=2, label=name)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=ncol, fontsize=8, frameon=False)
+    ax.set_title(title, fontsize=10, pad=22, loc="left")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png")
+    tmp.replace(path)
+    return path
+
+
 def plot_trajectories(path: str | Path, scenario: Scenario, trajectories: Sequence[np.ndarray],
                       targets: Sequence[tuple[float, float]], outcomes: Sequence[str], title: str) -> Path:
     """Writes a PNG of trajectories ``(T, 2)`` (north, east), each ending in an outcome."""
@@ -86,16 +100,7 @@ def plot_trajectories(path: str | Path, scenario: Scenario, trajectories: Sequen
         ax.plot(tr[:, 1], tr[:, 0], color=colours.get(out, "k"), lw=1.3)
         ax.plot([tg[1]], [tg[0]], "*", color="#d62828", ms=9)
         ax.plot([tr[0, 1]], [tr[0, 0]], ".", color="k", ms=5)
-    for out, col in colours.items():
-        ax.plot([], [], color=col, label=out)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8, frameon=False)
-    ax.set_title(title, fontsize=10, pad=22, loc="left")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png")
-    tmp.replace(path)
-    return path
+    return _finish(fig, ax, path, title, colours, ncol=2)
 
 
 SHIELD_COLOURS = {"policy": "#2a9d8f", "shield in force": "#e9c46a", "shield replaced": "#d62828",
@@ -121,13 +126,4 @@ def plot_shielded_path(path: str | Path, scenario: Scenario, points: np.ndarray,
     for i, ((n, e), hit) in enumerate(zip(targets, reached, strict=True)):
         ax.plot([e], [n], "*", ms=12, color="#d62828" if hit else "white", mec="#d62828")
         ax.annotate(str(i + 1), (e, n), textcoords="offset points", xytext=(6, 4), fontsize=8, color="#7a0e12")
-    for name, col in SHIELD_COLOURS.items():
-        ax.plot([], [], color=col, lw=2, label=name)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=4, fontsize=8, frameon=False)
-    ax.set_title(title, fontsize=10, pad=22, loc="left")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png")
-    tmp.replace(path)
-    return path
+    return _finish(fig, ax, path, title, SHIELD_COLOURS, ncol=4)
