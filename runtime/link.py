@@ -19,11 +19,16 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_fmu.contract import N_RAYS
-from sim_fmu.sitl.link import TlogWriter, load_signing_key  # noqa: F401 (re-exported)
+from sim_fmu.sitl.link import (
+    TlogWriter,
+    encode,
+    load_signing_key,  # noqa: F401 (re-exported for the daemon)
+    open_connection,
+    read_datagram,
+)
 
 LIDAR_INCREMENT_DEG = 180.0 / (N_RAYS - 1)
 LIDAR_OFFSET_DEG = -90.0
@@ -62,17 +67,7 @@ class LinkCounters:
 class RuntimeLink:
     def __init__(self, url: str, sysid: int, vehicle_sysid: int, gcs_sysids: tuple[int, ...],
                  signing_key: bytes | None = None, tlog: Path | None = None, lidar_range_m: float = 10.0):
-        try:
-            self.conn = mavutil.mavlink_connection(url, source_system=sysid,
-                                                   source_component=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
-                                                   dialect="ardupilotmega", robust_parsing=True)
-        except Exception as e:  # pymavlink raises bare Exceptions and OSErrors for bad URLs
-            raise ValueError(f"cannot open MAVLink connection {url!r} ({e}); use e.g. udpin:0.0.0.0:14550, "
-                             "udpout:127.0.0.1:14550 or tcp:127.0.0.1:5760") from None
-        self.conn.mav.robust_parsing = True
-        self.datagrams = url.startswith("udp")
-        if signing_key is not None:
-            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *_: False)
+        self.conn, self.datagrams = open_connection(url, sysid, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, signing_key)
         self.sysid = sysid
         self.vehicle_sysid = vehicle_sysid
         self.gcs_sysids = set(gcs_sysids)
@@ -91,8 +86,7 @@ class RuntimeLink:
         return getattr(self.conn, "fd", None)
 
     def send(self, msg) -> None:
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
+        buf = encode(self.mav, msg)
         self.conn.write(buf)
         self.counters.sent += 1
         if self.tlog is not None:
@@ -103,37 +97,17 @@ class RuntimeLink:
         """Packets that arrived (non-blocking), from accepted sources only."""
         out = []
         for _ in range(1000):
-            try:
-                data = self.conn.recv(65535) if self.datagrams else self.conn.recv()
-            except OSError:
+            got = read_datagram(self.conn, self.datagrams)
+            if got is None:
                 break
-            if not data:
-                break
-            mav = self.mav
-            try:
-                msgs = mav.parse_buffer(data) or []
-            except Exception:
-                msgs = []
-                self.counters.malformed += 1
-                mav.buf, mav.buf_index = bytearray(), 0
-            if self.datagrams and mav.buf_len() > 0:  # a packet cut at the datagram's end
-                self.counters.malformed += 1
-                mav.buf, mav.buf_index = bytearray(), 0
-                mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-            for m in msgs:
-                kind = m.get_type()
-                if kind == "BAD_DATA":
-                    if "signature" in str(getattr(m, "reason", "")):
-                        self.counters.bad_signature += 1
-                    else:
-                        self.counters.malformed += 1
-                    continue
-                if kind.startswith("UNKNOWN_"):
+            msgs, rejects = got
+            for kind in rejects:  # everything but a bad signature is malformed input
+                if kind == "signature":
+                    self.counters.bad_signature += 1
+                else:
                     self.counters.malformed += 1
-                    continue
-                src = m.get_srcSystem()
-                from_vehicle = src == self.vehicle_sysid and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
-                if not from_vehicle and src not in self.gcs_sysids:
+            for m in msgs:
+                if not self.from_vehicle(m) and m.get_srcSystem() not in self.gcs_sysids:
                     self.counters.foreign_source += 1
                     continue
                 self.counters.received += 1

@@ -92,21 +92,87 @@ class TlogWriter:
         self._f.close()
 
 
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free now (for tests, benchmarks and the demo)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def open_connection(url: str, sysid: int, compid: int, signing_key: bytes | None = None):
+    """A robust-parsing pymavlink connection on ``url``, signing everything and accepting only
+    good signatures when a key is given; returns (connection, whether it carries datagrams)."""
+    try:
+        conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
+                                          dialect="ardupilotmega", robust_parsing=True)
+    except Exception as e:  # pymavlink raises bare Exceptions and OSErrors for bad URLs
+        raise ValueError(f"cannot open MAVLink connection {url!r} ({e}); use e.g. udpout:127.0.0.1:14550, "
+                         "udpin:0.0.0.0:14550 or tcpin:127.0.0.1:5760") from None
+    conn.mav.robust_parsing = True
+    if signing_key is not None:
+        conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *_: False)
+    return conn, url.startswith("udp")
+
+
+def encode(mav, msg) -> bytes:
+    """Packs ``msg`` (signed when signing is on) and advances the sequence, as ``mav.send`` would."""
+    buf = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(buf)
+    return buf
+
+
+def read_datagram(conn, datagrams: bool) -> tuple[list, list[str]] | None:
+    """Parses what one ``recv`` returns (one datagram on UDP): the well-formed messages and, per
+    rejected input, its kind (``"crc"``, ``"signature"``, ``"unknown_id"``, ``"truncated"``,
+    ``"garbage"``). None when nothing arrived. A packet cut at the end of a datagram is discarded
+    there, so it cannot corrupt the next datagram."""
+    try:
+        data = conn.recv(65535) if datagrams else conn.recv()
+    except OSError:
+        return None
+    if not data:
+        return None
+    mav = conn.mav
+    rejects: list[str] = []
+    try:
+        msgs = mav.parse_buffer(data) or []
+    except Exception:  # the parser's last line of defence: count it, never crash
+        msgs = []
+        rejects.append("garbage")
+        mav.buf, mav.buf_index = bytearray(), 0
+    if datagrams and mav.buf_len() > 0:
+        rejects.append("truncated")
+        mav.buf, mav.buf_index = bytearray(), 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    good = []
+    for m in msgs:
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            reason = str(getattr(m, "reason", ""))
+            rejects.append("crc" if "CRC" in reason else "signature" if "signature" in reason else
+                           "unknown_id" if "unknown MAVLink message ID" in reason else "garbage")
+        elif kind.startswith("UNKNOWN_"):  # a well-formed frame with an id the dialect lacks
+            rejects.append("unknown_id")
+        else:
+            good.append(m)
+    return good, rejects
+
+
+_REJECT_FIELD = {"crc": "bad_crc", "signature": "bad_signature", "unknown_id": "unknown_id",
+                 "truncated": "truncated", "garbage": "bad_data"}
+"""The :class:`LinkStats` counter of each kind of input :func:`read_datagram` rejects."""
+
+
 class Link:
     """A MAVLink endpoint on a pymavlink connection URL (``udpout:``, ``udpin:``, ``tcpin:`` ...)."""
 
     def __init__(self, url: str, sysid: int, compid: int, faults: Faults, seed: int,
                  tlog: Path | None = None, signing_key: bytes | None = None):
-        try:
-            self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
-                                                   dialect="ardupilotmega", robust_parsing=True)
-        except Exception as e:  # pymavlink raises bare Exceptions and OSErrors for bad URLs
-            raise ValueError(f"cannot open MAVLink connection {url!r} ({e}); use e.g. udpout:127.0.0.1:14550, "
-                             "udpin:0.0.0.0:14550 or tcpin:127.0.0.1:5760") from None
-        self.conn.mav.robust_parsing = True
-        if signing_key is not None:  # MAVLink 2 signing: sign everything, accept only good signatures
-            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *_: False)
-        self.datagrams = url.startswith(("udp", "udpin", "udpout", "udpbcast"))
+        self.conn, self.datagrams = open_connection(url, sysid, compid, signing_key)
         self.faults = faults
         self.rng = np.random.default_rng([seed, 0x4D41])
         self.stats = LinkStats()
@@ -128,10 +194,7 @@ class Link:
     def send(self, msg, now_s: float, exempt: bool = False) -> None:
         """Encodes and sends (or queues, under delay faults) one message at simulated time ``now_s``;
         ``exempt`` messages (the lock-step clock) bypass the injected faults."""
-        buf = msg.pack(self.conn.mav)
-        self.conn.mav.seq = (self.conn.mav.seq + 1) % 256
-        self.conn.mav.total_packets_sent += 1
-        self.conn.mav.total_bytes_sent += len(buf)
+        buf = encode(self.conn.mav, msg)
         if exempt:
             self._write(buf)
             return
@@ -157,49 +220,19 @@ class Link:
             self._write(heapq.heappop(self._out)[2])
 
     # ---------------------------------------------------------------- receiving
-    def _classify_bad(self, m) -> None:
-        reason = str(getattr(m, "reason", ""))
-        if "CRC" in reason:
-            self.stats.bad_crc += 1
-        elif "signature" in reason:
-            self.stats.bad_signature += 1
-        elif "unknown MAVLink message ID" in reason:
-            self.stats.unknown_id += 1
-        else:
-            self.stats.bad_data += 1
-
     def _read_once(self) -> list:
-        try:
-            data = self.conn.recv(65535) if self.datagrams else self.conn.recv()
-        except OSError:
+        got = read_datagram(self.conn, self.datagrams)
+        if got is None:
             return []
-        if not data:
-            return []
-        mav = self.conn.mav
-        try:
-            msgs = mav.parse_buffer(data) or []
-        except Exception:  # the parser's last line of defence: count it, never crash
-            msgs = []
-            self.stats.bad_data += 1
-            mav.buf, mav.buf_index = bytearray(), 0
-        if self.datagrams and mav.buf_len() > 0:
-            self.stats.truncated += 1
-            mav.buf, mav.buf_index = bytearray(), 0
-            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        good = []
+        msgs, rejects = got
+        for kind in rejects:
+            field = _REJECT_FIELD[kind]
+            setattr(self.stats, field, getattr(self.stats, field) + 1)
         for m in msgs:
-            kind = m.get_type()
-            if kind == "BAD_DATA":
-                self._classify_bad(m)
-                continue
-            if kind.startswith("UNKNOWN_"):  # a well-formed frame with an id the dialect lacks
-                self.stats.unknown_id += 1
-                continue
             self.stats.rx_packets += 1
             if self.tlog is not None:
                 self.tlog.write(m.get_msgbuf())
-            good.append(m)
-        return good
+        return msgs
 
     def poll(self, now_s: float, timeout_s: float = 0.0) -> list:
         """Messages that have arrived (and are due, under delay faults) by simulated time ``now_s``;
