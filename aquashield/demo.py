@@ -140,14 +140,6 @@ def mission_points(scenario, seed: int, n: int) -> tuple[tuple[float, float, flo
     return (n0, e0, h0), pts
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class _GroundStation:
     """The demo's GCS: vehicle set-up over MAVLink (never answers the lock-step TIMESYNC)."""
 
@@ -272,6 +264,7 @@ def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dic
 def run_demo(cfg: DemoConfig) -> DemoSummary:
     from sim_fmu.geodesy import ned_to_geodetic
     from sim_fmu.scenario import load_scenario
+    from sim_fmu.sitl.link import free_udp_port
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -288,7 +281,7 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
     start, points = mission_points(scenario, cfg.seed, cfg.targets)
     targets = [ned_to_geodetic(n, e, o.origin_lat_deg, o.origin_lon_deg) for n, e in points]
     home = ned_to_geodetic(start[0], start[1], o.origin_lat_deg, o.origin_lon_deg)
-    port = _free_port()
+    port = free_udp_port()
     t0 = time.monotonic()
     sitl = daemon = None
     gcs = _GroundStation(port)

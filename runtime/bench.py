@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from runtime.daemon import rss_mb
 from runtime.reference_policy import write_reference_policy
 
 
@@ -33,7 +34,7 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> d
 
     from sim_fmu.geodesy import ned_to_geodetic
     from sim_fmu.scenario import load_scenario
-    from sim_fmu.sitl.bench import _free_port
+    from sim_fmu.sitl.link import free_udp_port
 
     sc = load_scenario("evaluation")
     work = Path(tempfile.mkdtemp(prefix="aquashield-bench-runtime-"))
@@ -47,7 +48,7 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> d
     o = sc.sensors
     tour = [list(ned_to_geodetic(n, e, o.origin_lat_deg, o.origin_lon_deg)) for n, e in sc.targets.points]
     (work / "mission.json").write_text(json.dumps({"targets": tour * 50}))
-    port = _free_port()
+    port = free_udp_port()
     # The SITL listens (udpin) so that both the daemon and this process, the ground station, reach it.
     sitl = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--mavlink", f"udpin:127.0.0.1:{port}",
                              "--speed", "lockstep", "--param", "MAV_GCS_SYSID=245", "--tlog", "",
@@ -74,11 +75,9 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> d
         peak = 0.0
         while daemon.poll() is None:
             gcs.recv_match(blocking=False)  # keep the socket drained
-            try:
-                status = Path(f"/proc/{daemon.pid}/status").read_text()
-                peak = max(peak, int(next(x for x in status.splitlines() if x.startswith("VmRSS:")).split()[1]) / 1024)
-            except (OSError, StopIteration):
-                pass
+            rss = rss_mb(daemon.pid)
+            if rss == rss:  # not NaN: the process is still there
+                peak = max(peak, rss)
             time.sleep(0.2)
         wall = time.perf_counter() - wall0
         if daemon.returncode != 0:

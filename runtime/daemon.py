@@ -41,16 +41,16 @@ from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
 from runtime.guard import ShieldGuard
 from runtime.link import RuntimeLink, load_signing_key, mavlink
 from runtime.policy import Policy
-from sim_fmu.contract import N_RAYS, build_observation, target_geometry
+from sim_fmu.contract import N_RAYS, build_observation, power_to_pwm, target_geometry
 from sim_fmu.geodesy import geodetic_to_ned
 
 MANUAL, HOLD = 0, 4
 
 
-def _rss_mb() -> float:
-    """This process's resident memory (Linux /proc; NaN elsewhere)."""
+def rss_mb(pid: int | str = "self") -> float:
+    """A process's resident memory in MB (Linux /proc; NaN elsewhere or once it has gone)."""
     try:
-        for line in Path("/proc/self/status").read_text().splitlines():
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
     except OSError:
@@ -364,13 +364,9 @@ class Daemon:
         return None
 
     # ----------------------------------------------------------------- output
-    def _pwm(self, power: float) -> int:
-        c = self.cfg
-        p = float(np.clip(power, -1.0, 1.0))
-        return round(c.pwm_trim + p * ((c.pwm_max - c.pwm_trim) if p >= 0 else (c.pwm_trim - c.pwm_min)))
-
     def _send_motors(self, motors: np.ndarray) -> None:
-        left, right = self._pwm(motors[0]), self._pwm(motors[1])
+        c = self.cfg
+        left, right = (power_to_pwm(float(m), c.pwm_min, c.pwm_trim, c.pwm_max) for m in motors[:2])
         self.link.send(self.link.mav.rc_channels_override_encode(self.cfg.vehicle_sysid, 1, left, 65535, right,
                                                                  *([65535] * 5)))
 
@@ -583,7 +579,7 @@ class Daemon:
         s.pop("latency_ms")
         s.update(latency_ms=pct, link=self.link.counters.as_dict(), targets=len(self.targets),
                  rejected_gps=self.est.rejected_gps, rejected_compass=self.est.rejected_compass,
-                 rss_mb=_rss_mb(), torch_imported="torch" in sys.modules, origin=self.origin,
+                 rss_mb=rss_mb(), torch_imported="torch" in sys.modules, origin=self.origin,
                  reached=[seq for seq, _, _ in self.targets[:self.target_i]])
         return s
 

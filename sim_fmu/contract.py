@@ -123,3 +123,20 @@ def motor_powers(action: np.ndarray, mode: ActionMode) -> np.ndarray:
         raise ValueError(f"continuous action contains non-finite values: {a[~np.isfinite(a).all(1)]}; "
                          "motor powers must be numbers in [0, 1]")
     return np.clip(a, 0.0, 1.0)
+
+
+PWM_MIN, PWM_TRIM, PWM_MAX = 1100, 1500, 1900
+"""RC/servo PWM (µs) for motor power -1 (full astern), 0 and +1 (full ahead): ArduPilot's RC
+defaults, used by the SITL, the onboard runtime and the JSON physics backend."""
+
+
+def pwm_to_power(pwm: float, lo: float = PWM_MIN, trim: float = PWM_TRIM, hi: float = PWM_MAX) -> float:
+    """Motor power in [-1, 1] of a PWM value, linear on each side of ``trim``."""
+    span = max(hi - trim, 1.0) if pwm >= trim else max(trim - lo, 1.0)
+    return float(np.clip((pwm - trim) / span, -1.0, 1.0))
+
+
+def power_to_pwm(power: float, lo: float = PWM_MIN, trim: float = PWM_TRIM, hi: float = PWM_MAX) -> int:
+    """The PWM value of a motor power (clipped to [-1, 1]); the inverse of :func:`pwm_to_power`."""
+    p = float(np.clip(power, -1.0, 1.0))
+    return round(trim + p * ((hi - trim) if p >= 0 else (trim - lo)))

@@ -10,7 +10,6 @@ set streaming (about 60 messages per simulated second).
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -18,6 +17,8 @@ from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
+
+from sim_fmu.sitl.link import free_udp_port
 
 
 class BenchError(RuntimeError):
@@ -42,14 +43,8 @@ class SitlBenchResult:
                 f"per 0.1 s frame), {self.messages / self.wall_s:.0f} telemetry messages/s received")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def run_sitl_bench(seconds: float = 60.0, scenario: str = "evaluation") -> SitlBenchResult:
-    port = _free_port()
+    port = free_udp_port()
     client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
                                         dialect="ardupilotmega")
     frames = round(seconds * 10)

@@ -33,20 +33,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim_fmu.contract import pwm_to_power
 from sim_fmu.fmu import BatchFmu, ResetRequest
 from sim_fmu.scenario import Scenario, load_scenario
 
 MAGIC_16, MAGIC_32 = 18458, 29569
 GRAVITY = 9.80665
-PWM_MIN, PWM_TRIM, PWM_MAX = 1100, 1500, 1900
 _HEADER = struct.Struct("<HHI")
 
 
-def pwm_to_power(pwm: int) -> float:
-    if pwm == 0:
-        return 0.0  # output disabled
-    span = (PWM_MAX - PWM_TRIM) if pwm >= PWM_TRIM else (PWM_TRIM - PWM_MIN)
-    return float(np.clip((pwm - PWM_TRIM) / span, -1.0, 1.0))
+def servo_power(pwm: int) -> float:
+    """Motor power of a servo output; 0 µs means the output is disabled (motor off)."""
+    return 0.0 if pwm == 0 else pwm_to_power(pwm)
 
 
 def parse_servo_packet(data: bytes) -> tuple[int, int, tuple[int, ...]]:
@@ -142,7 +140,7 @@ class JsonBackend:
             self.last_count = None
         if self.last_count is not None and count == self.last_count:
             return self._state  # a repeated frame: same answer, no step
-        self.fmu.inputs[0] = (pwm_to_power(pwm[0]), pwm_to_power(pwm[2]))
+        self.fmu.inputs[0] = (servo_power(pwm[0]), servo_power(pwm[2]))
         self.fmu.step()
         self.frames += 1
         self.last_count = count

@@ -19,7 +19,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from sim_fmu.contract import wrap_pi
+from sim_fmu.contract import power_to_pwm, pwm_to_power, wrap_pi
 from sim_fmu.fmu import ALL_OUTPUTS, BatchFmu, ResetRequest
 from sim_fmu.geodesy import geodetic_to_ned, ned_to_geodetic
 from sim_fmu.nav import CONTROL_PERIOD_S
@@ -133,14 +133,14 @@ class Vehicle:
         return lat, lon, self.out("gpsFixTime")
 
     # ------------------------------------------------------------------ inputs
+    def _rc_table(self, channel: int) -> tuple[float, float, float]:
+        return tuple(self.params[f"RC{channel}_{k}"] for k in ("MIN", "TRIM", "MAX"))
+
     def pwm_to_power(self, channel: int, pwm: int) -> float:
-        lo, trim, hi = (self.params[f"RC{channel}_{k}"] for k in ("MIN", "TRIM", "MAX"))
-        p = (pwm - trim) / max(hi - trim, 1.0) if pwm >= trim else (pwm - trim) / max(trim - lo, 1.0)
-        return float(np.clip(p, -1.0, 1.0))
+        return pwm_to_power(pwm, *self._rc_table(channel))
 
     def power_to_pwm(self, channel: int, power: float) -> int:
-        lo, trim, hi = (self.params[f"RC{channel}_{k}"] for k in ("MIN", "TRIM", "MAX"))
-        return round(trim + power * ((hi - trim) if power >= 0 else (trim - lo)))
+        return power_to_pwm(power, *self._rc_table(channel))
 
     def rc_override(self, pwm_left: int | None, pwm_right: int | None) -> None:
         """Paddle PWM from the GCS; None leaves a channel as it is, 0 releases it."""
