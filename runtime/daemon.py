@@ -313,12 +313,18 @@ class Daemon:
             self._request_next_item()
 
     def _on_vehicle_found(self) -> None:
-        mav = self.link.mav
         if self.cfg.check_pairing and self.paired is None:
-            self.link.send(mav.param_request_read_encode(self.cfg.vehicle_sysid, 1, b"MAV_GCS_SYSID", -1))
+            self._request_pairing()
         if not self.targets and self._mission_dl is None and self.mission_file is None:
-            self._mission_dl = {"count": 0, "items": {}, "asked": self.now()}
-            self.link.send(mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
+            self._mission_dl = {"count": 0, "items": {}}
+            self._request_mission_list()
+
+    def _request_pairing(self) -> None:
+        self.link.send(self.link.mav.param_request_read_encode(self.cfg.vehicle_sysid, 1, b"MAV_GCS_SYSID", -1))
+
+    def _request_mission_list(self) -> None:
+        self._mission_dl["asked"] = self.now()
+        self.link.send(self.link.mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
 
     def _live_target(self, lat: float, lon: float) -> None:
         if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
@@ -478,28 +484,22 @@ class Daemon:
         return record
 
     # ------------------------------------------------------------------- loop
-    def _start(self) -> None:
-        self.link.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                      mavlink.MAV_STATE_ACTIVE))
-
-    def _housekeeping(self, wall: float, state: dict) -> None:
-        if wall - state["hb"] >= 1.0:
-            state["hb"] = wall
+    def _housekeeping(self, now: float, state: dict) -> None:
+        """Once a second (on the vehicle's clock in lock-step): heartbeat, log flush, retries."""
+        if now - state["hb"] >= 1.0:
+            state["hb"] = now
             if self.link.tlog is not None:
                 self.link.tlog.flush()  # like the decision log: a crash loses at most the last second
             self.link.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                           mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                           mavlink.MAV_STATE_ACTIVE))
             if self.cfg.check_pairing and self.paired is None:
-                self.link.send(self.link.mav.param_request_read_encode(self.cfg.vehicle_sysid, 1,
-                                                                        b"MAV_GCS_SYSID", -1))
-            if self._mission_dl is not None and wall - self._mission_dl["asked"] > 2.0:
+                self._request_pairing()
+            if self._mission_dl is not None and now - self._mission_dl["asked"] > 2.0:
                 if self._mission_dl["count"]:
                     self._request_next_item()
                 else:
-                    self._mission_dl["asked"] = wall
-                    self.link.send(self.link.mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
+                    self._request_mission_list()
 
     def run(self, duration_s: float | None = None, max_cycles: int | None = None, exit_when_done: bool = False
             ) -> dict:
@@ -510,7 +510,7 @@ class Daemon:
                 signal.signal(sig, self.stop)
         import select
 
-        self._start()
+        # The first loop iteration's housekeeping sends the first heartbeat.
         start = time.monotonic()
         state = {"hb": -math.inf}
         next_cycle = time.monotonic()
