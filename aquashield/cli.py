@@ -66,7 +66,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     cfg = VerifyConfig(Path(args.model), Path(args.spec), args.timeout, args.workers, Method[args.method.upper()],
                        args.max_depth, Path(args.index) if args.index else None,
                        Path(args.report) if args.report else None, samples=args.samples,
-                       state_horizon=args.state_horizon)
+                       state_horizon=args.state_horizon, backend=_backend(args))
     if cfg.timeout_s <= 0:
         raise ValueError(f"--timeout {cfg.timeout_s} must be positive (seconds per property)")
     return main_verify(cfg, args.json)
@@ -80,6 +80,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(args.arch), args.seed, args.episodes, args.num_envs,
                       args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
                       args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
+                      backend=_backend(args),
                       population=PopulationConfig(every=args.population_every, workers=args.workers))
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
@@ -102,7 +103,8 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
 
     seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip())
     algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
-    cfg = BenchTrainConfig(Path(args.out), seeds, args.episodes, algos, args.arch, args.jobs, args.verify_timeout)
+    cfg = BenchTrainConfig(Path(args.out), seeds, args.episodes, algos, args.arch, args.jobs, args.verify_timeout,
+                           not args.no_verify, _backend(args))
     print(run(cfg, progress=sys.stderr.isatty(), summary_only=args.summary_only))
     print(f"curves: {cfg.out / 'curves.png'}; table: {cfg.out / 'table.md'}")
     return 0
@@ -260,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--jobs", type=_positive_int, default=2, help="runs at a time (default: 2)")
     bt.add_argument("--verify-timeout", type=float, default=20.0, help="verification seconds per property")
     bt.add_argument("--summary-only", action="store_true", help="summarise the finished runs in --out, train nothing")
+    bt.add_argument("--no-verify", action="store_true", help="skip the verification of each run's shipped policy")
+    _add_backend(bt, "each run is a Ray task (with its population and verifier); --out on storage every node mounts")
     bt.set_defaults(func=_cmd_bench_train)
     bs = bsub.add_parser("sitl", help="lock-step SITL speed with a trivial controller (simulated s per wall s)")
     bs.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (default: 60)")
@@ -296,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--verify-timeout", type=float, default=30.0, help="verification seconds per property "
                    "(default: 30)")
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
+    _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)
 
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",
@@ -315,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--index", help="write the shield index to this file")
     v.add_argument("--report", help="write report.md and violation plots into this folder")
     v.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_backend(v, "the batches of sub-boxes are Ray tasks")
     v.set_defaults(func=_cmd_verify)
 
     st = sub.add_parser("sitl", help="serve the FMU boat as a MAVLink 2 vehicle (ArduPilot Rover boat conventions)",
@@ -395,6 +401,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mission length when the scenario draws random targets (default: 10)")
     d.set_defaults(func=_cmd_demo)
     return p
+
+
+def _add_backend(p: argparse.ArgumentParser, ray_help: str) -> None:
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help=f"local: processes on this machine (default); ray: {ray_help} "
+                        "(needs pip install 'aquashield[distributed]')")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster to join (auto, HOST:PORT or ray://HOST:PORT); default: a local Ray instance")
+
+
+def _backend(args: argparse.Namespace):
+    from aquashield.backend import Backend
+
+    return Backend(args.backend, args.ray_address)
 
 
 def _int_at_least(text: str, least: int) -> int:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from aquashield.backend import LOCAL, Backend
 from shield.bounds import backsub_values, interval_bounds
 from shield.network import Network
 from shield.spec import Spec
@@ -212,12 +213,14 @@ def _volume(lo: np.ndarray, hi: np.ndarray) -> float:
 
 def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s: float = 60.0,
            max_depth: int = 60, batch: int = 512, workers: int = 1, stop_at_counterexample: bool = True,
-           confirm=None, progress=None) -> Result:
+           confirm=None, progress=None, backend: Backend = LOCAL) -> Result:
     """Decides ``spec`` on ``net``; see the module docstring.
 
     ``confirm(x) -> bool`` re-checks a float64 counterexample on the real model (e.g. with
     onnxruntime); an unconfirmed candidate is ignored. ``progress(decided_fraction)`` is
-    called after each batch.
+    called after each batch. ``backend`` runs the batches when ``workers > 1`` (local
+    processes or Ray tasks); the batches and their order do not depend on it, so neither
+    does the result.
     """
     t0 = time.perf_counter()
     tree = Tree([b[0] for b in spec.boxes], [b[1] for b in spec.boxes], len(spec.boxes))
@@ -232,7 +235,7 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
     timed_out = False
     pool: Executor | None = None
     if workers > 1:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(net, spec))
+        pool = backend.executor(workers, _worker_init, (net, spec))
     try:
         while frontier:
             if time.perf_counter() - t0 > timeout_s:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.backend import LOCAL, Backend
 from shield.bab import Label, Method, Outcome, Result, ort_confirmer, verify
 from shield.estimate import estimate_violation
 from shield.index import write_index
@@ -50,6 +51,8 @@ class VerifyConfig:
     samples: int = 20000
     """Points sampled in the unknown leaves for the violation estimate (0: none); only
     with the metric."""
+    backend: Backend = LOCAL
+    """Where the sub-box batches run (local processes or Ray tasks)."""
 
 
 def result_json(res: Result) -> dict:
@@ -89,7 +92,7 @@ def run_verify(cfg: VerifyConfig, progress: bool = False) -> tuple[list[tuple[Sp
 
         res = verify(net, spec, cfg.method, cfg.timeout_s, cfg.max_depth, workers=cfg.workers,
                      stop_at_counterexample=not metric, confirm=ort_confirmer(cfg.model, spec, net.inputs),
-                     progress=tick)
+                     progress=tick, backend=cfg.backend)
         if bar is not None:
             bar.close()
         if metric and cfg.samples > 0:
@@ -126,7 +129,7 @@ def write_report(folder: Path, cfg: VerifyConfig, net: Network, results: list[tu
              f"- model: `{cfg.model}` (SHA-256 `{net.sha256}`)",
              f"- properties: `{cfg.spec}`",
              f"- method: {cfg.method.name.lower()}, budget {cfg.timeout_s:g} s per property, "
-             f"max depth {cfg.max_depth}, {cfg.workers} worker(s)", "",
+             f"max depth {cfg.max_depth}, {cfg.workers} worker(s) ({cfg.backend.kind} backend)", "",
              "| property | result | violation (proven) | violation (upper bound) | unknown share | "
              "sampled estimate (95 % CI) | boxes holds / violated / unknown | seconds |",
              "|---|---|---:|---:|---:|---:|---|---:|"]

@@ -17,6 +17,8 @@ thread). Writes into ``--out``:
 
 Runs that already finished (``summary.json`` present) are reused, and interrupted ones
 resume from their checkpoints, so the benchmark itself can be stopped and restarted.
+With ``--backend ray`` every run is a Ray task; a run whose worker dies is retried by Ray
+and resumes from its last checkpoint (``--out`` must then be on storage every node mounts).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from aquashield.backend import LOCAL, Backend
 
 ALGOS = ("rainbow", "grainbow", "per", "ppo", "gppo", "peppo")
 LABELS = {"rainbow": "Rainbow", "grainbow": "GRainbow", "per": "PER", "ppo": "PPO", "gppo": "GPPO", "peppo": "PEPPO"}
@@ -50,6 +54,11 @@ class BenchTrainConfig:
     """Runs at a time."""
     verify_timeout_s: float = 20.0
     """Verification budget per property of each shipped policy."""
+    verify: bool = True
+    """Verify each run's shipped policy (the table's violation columns)."""
+    backend: Backend = LOCAL
+    """local: ``jobs`` training processes on this machine; ray: one Ray task per run (and
+    Ray tasks for its population and verifier), scheduled on the cluster's CPUs."""
 
 
 def iqm(x: np.ndarray) -> float:
@@ -74,30 +83,51 @@ def _run_dir(cfg: BenchTrainConfig, algo: str, seed: int) -> Path:
     return cfg.out / "runs" / f"{algo}_s{seed}"
 
 
-def _command(cfg: BenchTrainConfig, algo: str, seed: int) -> list[str]:
+def train_argv(cfg: BenchTrainConfig, algo: str, seed: int) -> list[str]:
+    """``aquashield train`` arguments of one run, with ``--resume`` when it has a checkpoint."""
     d = _run_dir(cfg, algo, seed)
-    cmd = [sys.executable, "-m", "aquashield.cli", "train", "--algo", algo, "--arch", cfg.arch, "--seed", str(seed),
-           "--episodes", str(cfg.episodes), "--out", str(d), "--verify-timeout", str(cfg.verify_timeout_s),
-           "--workers", "2"]
+    argv = ["train", "--algo", algo, "--arch", cfg.arch, "--seed", str(seed), "--episodes", str(cfg.episodes),
+            "--out", str(d), "--verify-timeout", str(cfg.verify_timeout_s), "--workers", "2", *cfg.backend.cli_args()]
+    if not cfg.verify:
+        argv.append("--no-verify")
     if (d / "checkpoint.pt").exists():
-        cmd.append("--resume")
-    return cmd
+        argv.append("--resume")
+    return argv
+
+
+def _log_path(cfg: BenchTrainConfig, algo: str, seed: int) -> Path:
+    return cfg.out / "logs" / f"{algo}_s{seed}.log"
 
 
 def run_all(cfg: BenchTrainConfig, progress: bool = True) -> None:
-    """Runs every missing (algorithm, seed) pair, ``jobs`` at a time."""
+    """Runs every missing (algorithm, seed) pair: ``jobs`` processes at a time, or all as Ray tasks."""
     todo = [(a, s) for s in cfg.seeds for a in cfg.algos if not (_run_dir(cfg, a, s) / "summary.json").exists()]
-    running: list[tuple[str, int, subprocess.Popen, object]] = []
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo), desc="bench train runs", unit="run", disable=not progress)
     (cfg.out / "logs").mkdir(parents=True, exist_ok=True)
     try:
+        if cfg.backend.is_ray:
+            _run_all_ray(cfg, todo, bar)
+        else:
+            _run_all_local(cfg, todo, bar)
+    finally:
+        bar.close()
+
+
+def _failed(cfg: BenchTrainConfig, algo: str, seed: int, why: str) -> RuntimeError:
+    return RuntimeError(f"run {algo} seed {seed} failed ({why}); see {_log_path(cfg, algo, seed)}")
+
+
+def _run_all_local(cfg: BenchTrainConfig, todo: list[tuple[str, int]], bar) -> None:
+    running: list[tuple[str, int, subprocess.Popen, object]] = []
+    try:
         while todo or running:
             while todo and len(running) < cfg.jobs:
                 a, s = todo.pop(0)
-                log = open(cfg.out / "logs" / f"{a}_s{s}.log", "w")  # noqa: SIM115 - closed when the run ends
-                running.append((a, s, subprocess.Popen(_command(cfg, a, s), stdout=log, stderr=subprocess.STDOUT,
+                log = open(_log_path(cfg, a, s), "w")  # noqa: SIM115 - closed when the run ends
+                cmd = [sys.executable, "-m", "aquashield.cli", *train_argv(cfg, a, s)]
+                running.append((a, s, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                                        env=os.environ | {"OMP_NUM_THREADS": "1"}), log))
             time.sleep(1.0)
             for item in list(running):
@@ -107,14 +137,42 @@ def run_all(cfg: BenchTrainConfig, progress: bool = True) -> None:
                     running.remove(item)
                     bar.update(1)
                     if proc.returncode != 0:
-                        raise RuntimeError(f"run {a} seed {s} failed (exit {proc.returncode}); see "
-                                           f"{cfg.out / 'logs' / f'{a}_s{s}.log'}")
+                        raise _failed(cfg, a, s, f"exit {proc.returncode}")
     finally:
         for _, _, proc, log in running:
             proc.terminate()
             proc.wait()
             log.close()
-        bar.close()
+
+
+def train_task(cfg: BenchTrainConfig, algo: str, seed: int) -> str:
+    """One run inside a Ray worker: ``aquashield train`` in this process, its output into the
+    run's log. A retry after the worker died resumes from the run's last checkpoint."""
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from aquashield.cli import main
+
+    if (_run_dir(cfg, algo, seed) / "summary.json").exists():
+        return "done before"
+    argv = train_argv(cfg, algo, seed)
+    with open(_log_path(cfg, algo, seed), "a") as log, redirect_stdout(log), redirect_stderr(log):
+        rc = main(argv)
+    if rc != 0:
+        raise _failed(cfg, algo, seed, f"exit {rc}")
+    return "resumed" if "--resume" in argv else "trained"
+
+
+def _run_all_ray(cfg: BenchTrainConfig, todo: list[tuple[str, int]], bar) -> None:
+    from concurrent.futures import as_completed
+
+    pool = cfg.backend.executor(max(1, len(todo)))
+    try:
+        futures = {pool.submit(train_task, cfg, a, s): (a, s) for a, s in todo}
+        for f in as_completed(futures):
+            f.result()
+            bar.update(1)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _curve(run: Path, episodes: int) -> np.ndarray:
@@ -184,7 +242,8 @@ def _plot(cfg: BenchTrainConfig, curves: dict[str, np.ndarray]) -> Path:
         n = sorted({c.shape[0] for a, c in curves.items() if a in names})
         seeds = "/".join(map(str, n)) + " seed" + ("s" if n != [1] else "")
         ax.set_title(f"{title}, {cfg.arch}, {seeds} (mean and s.d.)", fontsize=9)
-        ax.legend(fontsize=8, loc="lower right")
+        if any(a in curves for a in names):
+            ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     path = cfg.out / "curves.png"
     tmp = path.with_name("curves.png.tmp")

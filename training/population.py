@@ -19,7 +19,7 @@ transitions come back to the trainer (Rainbow puts a share of them into its repl
 
 from __future__ import annotations
 
-import multiprocessing as mp
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from enum import Enum
 
@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from aquashield.backend import LOCAL, Backend
 from sim_fmu.contract import ActionMode
 from training.nets import PolicyNet
 
@@ -174,16 +175,22 @@ def _evaluate_group(args) -> list[TourResult]:
 
 
 class Evaluator:
-    """A pool of evaluation workers, kept for the whole training run."""
+    """A pool of evaluation workers, kept for the whole training run.
 
-    def __init__(self, factory, cfg: PopulationConfig):
-        self.factory, self.cfg = factory, cfg
-        self.pool = mp.get_context("fork").Pool(cfg.workers) if cfg.workers > 1 else None
+    Locally the individuals are spread over ``cfg.workers`` forked processes, each sailing
+    its share on the boats of one vector environment; on Ray each individual is one task.
+    The boats are independent and sail the same seeded tour, so the grouping does not
+    change any result.
+    """
+
+    def __init__(self, factory, cfg: PopulationConfig, backend: Backend = LOCAL):
+        self.factory, self.cfg, self.backend = factory, cfg, backend
+        self.pool: Executor | None = (backend.executor(cfg.workers, fork=True)
+                                      if cfg.workers > 1 or backend.is_ray else None)
 
     def close(self) -> None:
         if self.pool is not None:
-            self.pool.terminate()
-            self.pool.join()
+            self.pool.shutdown(wait=True, cancel_futures=True)
             self.pool = None
 
     def __enter__(self) -> Evaluator:
@@ -194,10 +201,11 @@ class Evaluator:
 
     def evaluate(self, individuals: list[Individual], seed: int, keep_transitions: bool = False
                  ) -> list[TourResult]:
-        groups = np.array_split(np.arange(len(individuals)), max(1, min(self.cfg.workers, len(individuals))))
+        n_groups = len(individuals) if self.backend.is_ray else max(1, min(self.cfg.workers, len(individuals)))
+        groups = np.array_split(np.arange(len(individuals)), n_groups)
         tasks = [(self.factory, [individuals[i] for i in g], self.cfg.scenario, seed, keep_transitions)
                  for g in groups if len(g)]
-        outs = self.pool.map(_evaluate_group, tasks) if self.pool is not None else list(map(_evaluate_group, tasks))
+        outs = list(self.pool.map(_evaluate_group, tasks) if self.pool is not None else map(_evaluate_group, tasks))
         return [r for group in outs for r in group]
 
 

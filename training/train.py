@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from aquashield.backend import LOCAL, Backend
 from sim_fmu.contract import ActionMode
 from sim_fmu.vector_env import AquaticNavVectorEnv
 from training.errors import TrainError
@@ -99,6 +100,8 @@ class TrainConfig:
     """Continue from ``out/checkpoint.pt``."""
     progress: bool = True
     """Show a progress bar."""
+    backend: Backend = LOCAL
+    """Where the population's evaluation and the verifier run (local processes or Ray)."""
     rainbow: RainbowConfig = field(default_factory=RainbowConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
@@ -203,7 +206,7 @@ class Trainer:
             p = self.prog
             self._open_metrics(resume=cfg.resume)
             if cfg.algo.blend is not None:
-                evaluator = Evaluator(self._policy_factory(), cfg.population)
+                evaluator = Evaluator(self._policy_factory(), cfg.population, cfg.backend)
             bar = self._bar()
             t_last = time.perf_counter()
             while p.episodes < cfg.episodes:
@@ -346,7 +349,7 @@ class Trainer:
     def _config_json(self) -> dict:
         d = asdict(self.cfg)
         d = {k: (v.value if isinstance(v, Enum) else str(v) if isinstance(v, Path) else v) for k, v in d.items()}
-        for k in ("resume", "progress", "episodes", "out"):
+        for k in ("resume", "progress", "episodes", "out", "backend"):
             d.pop(k)
         return d
 
@@ -428,7 +431,7 @@ class Trainer:
 
         horizon = round(load_scenario(self.cfg.scenario).episode.time_limit_s / CONTROL_PERIOD_S)
         vc = VerifyConfig(model, spec, self.cfg.verify_timeout_s, self.cfg.workers, index=self.out / "policy.shield",
-                          report=self.out / "report", state_horizon=horizon)
+                          report=self.out / "report", state_horizon=horizon, backend=self.cfg.backend)
         results, _, _ = run_verify(vc, progress=self.cfg.progress)
         return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
                  "violation_upper": r.violation_upper,

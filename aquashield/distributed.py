@@ -1,0 +1,166 @@
+"""The Ray backend: a :class:`concurrent.futures.Executor` whose tasks run on a Ray cluster.
+
+Install with ``pip install 'aquashield[distributed]'``. Only :mod:`aquashield.backend`
+imports this module, and only when ``--backend ray`` is asked for.
+
+* Each submitted call is one Ray task (one CPU), named ``aquashield:FUNCTION`` (the worker's
+  process title while it runs, and the name in ``ray list tasks``). A task whose worker process dies (killed,
+  out of memory, node lost) is retried by Ray up to ``max_retries`` times; an exception
+  raised by the task itself is not retried and reaches the caller.
+* The executor's ``initializer(*initargs)`` (e.g. the verifier's network and property) is
+  put once into Ray's object store and run once per worker process, before the first task
+  of this executor that the process runs.
+* Every submitted task goes to Ray at once and Ray schedules it on a free CPU; the
+  caller's ``workers`` shapes the work (how many batches per round), not the concurrency.
+
+Joining a cluster: ``address`` is passed to :func:`ray.init` (``auto`` for the cluster
+this node belongs to, ``HOST:6379``, or ``ray://HOST:10001`` through Ray Client); None
+starts a local instance with this machine's cores. Every node needs the same AquaShield
+install, and jobs that write files (training runs) need their output folder on storage
+that all nodes mount.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import uuid
+from collections.abc import Callable
+from concurrent.futures import CancelledError, Executor, Future
+from typing import Any
+
+MAX_RETRIES = 5
+"""Ray retries of a task whose worker died."""
+
+_ready: set[str] = set()
+"""Initializers already run in this (worker) process."""
+_remote_cache: dict[int, Any] = {}
+
+
+def ensure_ray(address: str | None = None):
+    """The :mod:`ray` module, connected to a cluster (``address``) or to a local instance."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("the ray backend needs Ray: pip install 'aquashield[distributed]' "
+                           "(or use --backend local)") from None
+    if not ray.is_initialized():
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                     configure_logging=True, logging_level="WARNING")
+        except ConnectionError as e:
+            raise RuntimeError(f"cannot reach the Ray cluster at {address!r} ({e}); start it with "
+                               "`ray start --head` or check --ray-address") from None
+    return ray
+
+
+def _call(init_key: str | None, init_box: list, fn: Callable, args: tuple, kwargs: dict) -> Any:
+    """Body of every task: the executor's initializer once per process, then the call."""
+    if init_key is not None and init_key not in _ready:
+        import ray
+
+        initializer, initargs = ray.get(init_box[0])
+        initializer(*initargs)
+        _ready.add(init_key)
+    return fn(*args, **kwargs)
+
+
+def _remote(ray, max_retries: int):
+    key = max_retries
+    if key not in _remote_cache:
+        _remote_cache[key] = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(_call)
+    return _remote_cache[key]
+
+
+class _RayFuture(Future):
+    """A future of one Ray task. :meth:`result` waits in :func:`ray.get`, so that a task
+    waiting for its own sub-tasks lends its CPU to them (Ray releases a worker's resources
+    only while it blocks in ``ray.get``/``ray.wait``)."""
+
+    def __init__(self, ray, ref):
+        super().__init__()
+        self.set_running_or_notify_cancel()
+        self._ray, self.ref = ray, ref
+        ref.future().add_done_callback(self._copy)  # done() and callbacks without a waiter
+
+    def _settle(self, value: Any = None, error: BaseException | None = None) -> None:
+        with self._condition:
+            if self.done():
+                return
+            if error is not None:
+                self.set_exception(error)
+            else:
+                self.set_result(value)
+
+    def _copy(self, inner: Future) -> None:
+        if inner.cancelled():
+            self._settle(error=CancelledError(f"Ray task {self.ref} was cancelled"))
+        elif inner.exception() is not None:
+            self._settle(error=self._unwrap(inner.exception()))
+        else:
+            self._settle(inner.result())
+
+    def _unwrap(self, error: BaseException) -> BaseException:
+        """The task's own exception (its message names the value and the fix) instead of
+        Ray's wrapper, which carries the remote traceback in its text."""
+        if isinstance(error, self._ray.exceptions.RayTaskError) and isinstance(error.cause, Exception):
+            return error.cause
+        return error
+
+    def result(self, timeout: float | None = None) -> Any:
+        if not self.done():
+            try:
+                value = self._ray.get(self.ref, timeout=timeout)
+            except self._ray.exceptions.GetTimeoutError:
+                raise TimeoutError(f"Ray task {self.ref} not done after {timeout} s") from None
+            except BaseException as e:
+                self._settle(error=self._unwrap(e))
+            else:
+                self._settle(value)
+        return super().result(0)
+
+
+class RayExecutor(Executor):
+    """Runs submitted calls as Ray tasks; see the module docstring. Every submitted task is
+    handed to Ray at once: Ray's scheduler, not the executor, decides how many run."""
+
+    def __init__(self, initializer: Callable[..., None] | None = None, initargs: tuple = (),
+                 address: str | None = None, max_retries: int = MAX_RETRIES):
+        self._ray = ensure_ray(address)
+        self._task = _remote(self._ray, max_retries)
+        self._lock = threading.Lock()
+        self._pending: dict[Any, Future] = {}
+        self._shutdown = False
+        if initializer is None:
+            self._init_key, self._init_box = None, []
+        else:
+            # In a list, so that Ray passes the reference instead of fetching it for every task.
+            self._init_key = uuid.uuid4().hex
+            self._init_box = [self._ray.put((initializer, initargs))]
+
+    def submit(self, fn: Callable, /, *args: Any, **kwargs: Any) -> Future:
+        if self._shutdown:
+            raise RuntimeError("cannot submit to a RayExecutor after shutdown")
+        name = f"aquashield:{getattr(fn, '__name__', 'task')}"  # the worker's process title is ray::NAME
+        ref = self._task.options(name=name).remote(self._init_key, self._init_box, fn, args, kwargs)
+        fut = _RayFuture(self._ray, ref)
+        with self._lock:
+            self._pending[ref] = fut
+        fut.add_done_callback(lambda _, ref=ref: self._forget(ref))
+        return fut
+
+    def _forget(self, ref) -> None:
+        with self._lock:
+            self._pending.pop(ref, None)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._shutdown = True
+        with self._lock:
+            pending = list(self._pending.items())
+        if cancel_futures:
+            for ref, _ in pending:
+                self._ray.cancel(ref)
+        if wait:
+            for _, fut in pending:
+                with contextlib.suppress(Exception):  # cancelled or failed: the error is its caller's
+                    fut.result()
