@@ -22,6 +22,10 @@ from dataclasses import dataclass
 KINDS = ("local", "ray")
 
 
+class BackendError(RuntimeError):
+    """A backend that cannot run the job (Ray missing, cluster unreachable); names the fix."""
+
+
 @dataclass(frozen=True)
 class Backend:
     kind: str = "local"

@@ -133,6 +133,13 @@ def _cmd_bench_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_backends(args: argparse.Namespace) -> int:
+    from shield.bench_backends import run
+
+    print(run(args.max_depth, args.rounds, args.workers, prop=args.property, address=args.ray_address))
+    return 0
+
+
 def _cmd_bench_index(args: argparse.Namespace) -> int:
     from shield.bench_index import run
 
@@ -273,6 +280,13 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--cycles", type=_positive_int, default=10_000, help="control cycles (default: 10000)")
     br.add_argument("--verify-timeout", type=float, default=20.0, help="seconds per property for the index")
     br.set_defaults(func=_cmd_bench_runtime)
+    bb = bsub.add_parser("backends", help="verification throughput (sub-boxes/s): local process pool against Ray")
+    bb.add_argument("--max-depth", type=_positive_int, default=12, help="depth of the fixed tree (default: 12)")
+    bb.add_argument("--rounds", type=_positive_int, default=3, help="interleaved rounds, medians reported (default: 3)")
+    bb.add_argument("--workers", type=_positive_int, default=2, help="processes, batches per round (default: 2)")
+    bb.add_argument("--property", type=_non_negative_int, default=0, help="paper_discrete property (default: 0)")
+    bb.add_argument("--ray-address", default=None, help="Ray cluster to join; default: a local Ray instance")
+    bb.set_defaults(func=_cmd_bench_backends)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)
@@ -412,9 +426,15 @@ def _add_backend(p: argparse.ArgumentParser, ray_help: str) -> None:
 
 
 def _backend(args: argparse.Namespace):
+    """The chosen backend, connected now when it is Ray: a wrong address fails before the job starts."""
     from aquashield.backend import Backend
 
-    return Backend(args.backend, args.ray_address)
+    backend = Backend(args.backend, args.ray_address)
+    if backend.is_ray:
+        from aquashield.distributed import ensure_ray
+
+        ensure_ray(backend.address)
+    return backend
 
 
 def _int_at_least(text: str, least: int) -> int:

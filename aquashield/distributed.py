@@ -23,11 +23,14 @@ that all nodes mount.
 from __future__ import annotations
 
 import contextlib
+import socket
 import threading
 import uuid
 from collections.abc import Callable
 from concurrent.futures import CancelledError, Executor, Future
 from typing import Any
+
+from aquashield.backend import BackendError
 
 MAX_RETRIES = 5
 """Ray retries of a task whose worker died."""
@@ -42,16 +45,32 @@ def ensure_ray(address: str | None = None):
     try:
         import ray
     except ImportError:
-        raise RuntimeError("the ray backend needs Ray: pip install 'aquashield[distributed]' "
+        raise BackendError("the ray backend needs Ray: pip install 'aquashield[distributed]' "
                            "(or use --backend local)") from None
     if not ray.is_initialized():
+        _check_reachable(address)
         try:
             ray.init(address=address, include_dashboard=False, log_to_driver=False,
                      configure_logging=True, logging_level="WARNING")
         except ConnectionError as e:
-            raise RuntimeError(f"cannot reach the Ray cluster at {address!r} ({e}); start it with "
+            raise BackendError(f"cannot reach the Ray cluster at {address!r} ({e}); start it with "
                                "`ray start --head` or check --ray-address") from None
     return ray
+
+
+def _check_reachable(address: str | None) -> None:
+    """Fails fast on a HOST:PORT nobody listens on (``ray.init`` would retry for ever)."""
+    if address is None or address in ("auto", "local") or "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    try:
+        socket.create_connection((host, int(port)), timeout=5.0).close()
+    except ValueError:
+        raise BackendError(f"--ray-address {address!r} is not HOST:PORT (e.g. 10.0.0.5:6379), auto or "
+                           "ray://HOST:10001") from None
+    except OSError as e:
+        raise BackendError(f"cannot reach the Ray cluster at {address!r} ({e.strerror or e}); start it with "
+                           "`ray start --head` or check --ray-address") from None
 
 
 def _call(init_key: str | None, init_box: list, fn: Callable, args: tuple, kwargs: dict) -> Any:

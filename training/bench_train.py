@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.backend import LOCAL, Backend
+from training.errors import TrainError
 
 ALGOS = ("rainbow", "grainbow", "per", "ppo", "gppo", "peppo")
 LABELS = {"rainbow": "Rainbow", "grainbow": "GRainbow", "per": "PER", "ppo": "PPO", "gppo": "GPPO", "peppo": "PEPPO"}
@@ -115,8 +116,8 @@ def run_all(cfg: BenchTrainConfig, progress: bool = True) -> None:
         bar.close()
 
 
-def _failed(cfg: BenchTrainConfig, algo: str, seed: int, why: str) -> RuntimeError:
-    return RuntimeError(f"run {algo} seed {seed} failed ({why}); see {_log_path(cfg, algo, seed)}")
+def _failed(cfg: BenchTrainConfig, algo: str, seed: int, why: str) -> TrainError:
+    return TrainError(f"run {algo} seed {seed} failed ({why}); see {_log_path(cfg, algo, seed)}")
 
 
 def _run_all_local(cfg: BenchTrainConfig, todo: list[tuple[str, int]], bar) -> None:
