@@ -60,7 +60,7 @@ class Backend:
 
             return RayExecutor(initializer, initargs, self.address)
         return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork") if fork else None,
-                                   initializer=initializer, initargs=initargs)
+                                   initializer=_local_worker_start, initargs=(initializer, initargs))
 
     def cli_args(self) -> list[str]:
         """The command-line options that select this backend."""
@@ -71,3 +71,16 @@ class Backend:
 
 
 LOCAL = Backend()
+
+
+def _local_worker_start(initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    """First call in each local worker process: one BLAS/OpenMP thread, since the workers
+    are the parallelism. A forked worker inherits the parent's thread pools, which an
+    environment variable set now no longer changes; without this limit two workers with two
+    OpenBLAS threads each made the verifier 2.7 times slower on 2 cores (Ray's workers start
+    with OMP_NUM_THREADS=1)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    if initializer is not None:
+        initializer(*initargs)

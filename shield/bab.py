@@ -12,7 +12,6 @@ The bisection tree is kept (node arrays) and becomes the shield index.
 from __future__ import annotations
 
 import math
-import os
 import time
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
@@ -318,7 +317,6 @@ _W: dict = {}
 
 
 def _worker_init(net: Network, spec: Spec) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     _W["net"], _W["spec"] = net, spec
 
 
