@@ -23,6 +23,7 @@ that all nodes mount.
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
 import threading
 import uuid
@@ -49,6 +50,7 @@ def ensure_ray(address: str | None = None):
                            "(or use --backend local)") from None
     if not ray.is_initialized():
         _check_reachable(address)
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no reports to Ray's servers unless asked for
         try:
             ray.init(address=address, include_dashboard=False, log_to_driver=False,
                      configure_logging=True, logging_level="WARNING")
