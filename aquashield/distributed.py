@@ -134,7 +134,7 @@ class _RayFuture(Future):
                 value = self._ray.get(self.ref, timeout=timeout)
             except self._ray.exceptions.GetTimeoutError:
                 raise TimeoutError(f"Ray task {self.ref} not done after {timeout} s") from None
-            except BaseException as e:
+            except Exception as e:
                 self._settle(error=self._unwrap(e))
             else:
                 self._settle(value)
