@@ -4,9 +4,9 @@ Install with ``pip install 'aquashield[distributed]'``. Only :mod:`aquashield.ba
 imports this module, and only when ``--backend ray`` is asked for.
 
 * Each submitted call is one Ray task (one CPU), named ``aquashield:FUNCTION`` (the worker's
-  process title while it runs, and the name in ``ray list tasks``). A task whose worker process dies (killed,
-  out of memory, node lost) is retried by Ray up to ``max_retries`` times; an exception
-  raised by the task itself is not retried and reaches the caller.
+  process title while it runs, ``ray::aquashield:FUNCTION``). A task whose worker process dies
+  (killed, out of memory, node lost) is retried by Ray up to ``max_retries`` times; an
+  exception raised by the task itself is not retried and reaches the caller.
 * The executor's ``initializer(*initargs)`` (e.g. the verifier's network and property) is
   put once into Ray's object store and run once per worker process, before the first task
   of this executor that the process runs.
