@@ -418,7 +418,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_backend(p: argparse.ArgumentParser, ray_help: str) -> None:
-    p.add_argument("--backend", choices=["local", "ray"], default="local",
+    from aquashield.backend import KINDS
+
+    p.add_argument("--backend", choices=KINDS, default="local",
                    help=f"local: processes on this machine (default); ray: {ray_help} "
                         "(needs pip install 'aquashield[distributed]')")
     p.add_argument("--ray-address", default=None,

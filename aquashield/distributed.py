@@ -55,8 +55,7 @@ def ensure_ray(address: str | None = None):
             ray.init(address=address, include_dashboard=False, log_to_driver=False,
                      configure_logging=True, logging_level="WARNING")
         except ConnectionError as e:
-            raise BackendError(f"cannot reach the Ray cluster at {address!r} ({e}); start it with "
-                               "`ray start --head` or check --ray-address") from None
+            raise _unreachable(address, e) from None
     return ray
 
 
@@ -71,8 +70,12 @@ def _check_reachable(address: str | None) -> None:
         raise BackendError(f"--ray-address {address!r} is not HOST:PORT (e.g. 10.0.0.5:6379), auto or "
                            "ray://HOST:10001") from None
     except OSError as e:
-        raise BackendError(f"cannot reach the Ray cluster at {address!r} ({e.strerror or e}); start it with "
-                           "`ray start --head` or check --ray-address") from None
+        raise _unreachable(address, e.strerror or e) from None
+
+
+def _unreachable(address: str | None, why: object) -> BackendError:
+    return BackendError(f"cannot reach the Ray cluster at {address!r} ({why}); start it with `ray start --head` "
+                        "or check --ray-address")
 
 
 def _call(init_key: str | None, init_box: list, fn: Callable, args: tuple, kwargs: dict) -> Any:

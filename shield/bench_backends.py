@@ -41,10 +41,9 @@ def run(max_depth: int = 14, rounds: int = 3, workers: int = 2, policy: Path = P
         raise ValueError(f"--property {prop}: {PROPERTIES} has properties 0..{len(specs) - 1}")
     spec, _ = extend_with_state_invariant(net, specs[prop], horizon=600)
     backends = {"local": Backend(), "ray": Backend("ray", address)}
-    if address is None:
-        from aquashield.distributed import ensure_ray
+    from aquashield.distributed import ensure_ray
 
-        ensure_ray()  # the local Ray instance starts once, outside the timed runs
+    ensure_ray(address)  # Ray starts or is joined once, outside the timed runs
     times: dict[str, list[float]] = {k: [] for k in backends}
     outcome: dict[str, tuple] = {}
     boxes = 0
