@@ -5,7 +5,8 @@ The policy (through the runtime's :class:`~runtime.policy.Policy`, the code that
 its target, at a collision or at the time limit, and ``reset()`` then starts the next one
 (after a success the boat keeps its pose and speed and gets a new target, the paper's
 protocol; after a failure it starts afresh). The recurrent state is zeroed
-at every new target.
+at every new target. A discrete policy's actions map to motor powers through the table in
+its own metadata, as the runtime flies them.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ def evaluate_policy(policy: str | Path, scenario: str = "test", episodes: int = 
     from sim_fmu.env import AquaticNavEnv
 
     pol = Policy(policy)
-    env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS)
+    env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
+                        motor_table=pol.motor_table)
     try:
         obs, _ = env.reset(seed=seed)
         pol.reset()

@@ -54,15 +54,23 @@ class Action(IntEnum):
 
 
 DISCRETE_MOTOR_TABLE = np.array([
-    [1.00, -0.60],  # Strong Right: inner (starboard) motor astern, a tight turn
-    [1.00, 0.25],   # Right
-    [1.00, 0.65],   # Weak Right
-    [1.00, 1.00],   # Straight, full ahead (about 3 m/s)
+    [1.00, -1.00],  # Strong Right: pivot, inner (starboard) motor full astern (1.0 m/s, 20 deg/s)
+    [1.00, 0.00],   # Right: inner motor stopped (1.9 m/s, 15 deg/s)
+    [1.00, 0.65],   # Weak Right (2.4 m/s, 10 deg/s)
+    [1.00, 1.00],   # Straight, full ahead (3.0 m/s)
     [0.65, 1.00],   # Weak Left
-    [0.25, 1.00],   # Left
-    [-0.60, 1.00],  # Strong Left: inner (port) motor astern
+    [0.00, 1.00],   # Left
+    [-1.00, 1.00],  # Strong Left: pivot, inner (port) motor full astern
 ], np.float64)
-"""(left, right) motor power of each discrete action; turning right means more port thrust."""
+"""(left, right) motor power of each discrete action; turning right means more port thrust.
+
+The hull's yaw rate saturates near 20 deg/s (its quadratic yaw damping), so the turns
+differ mostly in speed: the pivot turns sail a 2.8 m radius at 1 m/s, the plain turns
+7 m at 1.9 m/s (steady values in calm water, ``sim_fmu.baseline.action_kinematics``).
+Braking in the tight turn is what lets a boat at 3 m/s avoid a wall 5 m ahead: with the
+inner motor at -0.6 (this table's first version) the tightest turn was a 5.3 m radius at
+1.6 m/s, and the dynamic-window planner reached 66 % of the training scenario's targets
+instead of 82 %."""
 
 
 def wrap_pi(angle_rad: np.ndarray) -> np.ndarray:
@@ -104,8 +112,10 @@ def build_observation(lidar_m: np.ndarray, lidar_range_m: float, distance_m: np.
     return out
 
 
-def motor_powers(action: np.ndarray, mode: ActionMode) -> np.ndarray:
-    """(N, 2) motor powers for a batch of actions, validated against the contract."""
+def motor_powers(action: np.ndarray, mode: ActionMode, table: np.ndarray = DISCRETE_MOTOR_TABLE) -> np.ndarray:
+    """(N, 2) motor powers for a batch of actions, validated against the contract;
+    discrete actions index ``table`` (a policy may carry its own, see
+    :func:`check_motor_table`)."""
     a = np.asarray(action)
     if mode is ActionMode.DISCRETE:
         if a.dtype.kind not in "iu":
@@ -114,7 +124,7 @@ def motor_powers(action: np.ndarray, mode: ActionMode) -> np.ndarray:
         try:
             if a.size and a.min() < 0:
                 raise IndexError
-            return DISCRETE_MOTOR_TABLE.take(a, axis=0)
+            return table.take(a, axis=0)
         except IndexError:
             raise ValueError(f"discrete action out of range: {a[(a < 0) | (a > 6)]}; "
                              "valid actions are 0..6") from None
@@ -123,6 +133,14 @@ def motor_powers(action: np.ndarray, mode: ActionMode) -> np.ndarray:
         raise ValueError(f"continuous action contains non-finite values: {a[~np.isfinite(a).all(1)]}; "
                          "motor powers must be numbers in [0, 1]")
     return np.clip(a, 0.0, 1.0)
+
+
+def check_motor_table(table) -> np.ndarray:
+    """A discrete motor table as a (7, 2) float64 array of powers in [-1, 1], or ValueError."""
+    t = np.asarray(table, np.float64)
+    if t.shape != DISCRETE_MOTOR_TABLE.shape or not np.isfinite(t).all() or np.abs(t).max() > 1.0:
+        raise ValueError(f"motor table {t.tolist()} is not 7 (left, right) pairs of powers in [-1, 1]")
+    return t
 
 
 PWM_MIN, PWM_TRIM, PWM_MAX = 1100, 1500, 1900

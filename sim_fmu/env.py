@@ -28,7 +28,9 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
     """Mapless navigation to random targets among obstacles, on the AquaDrone FMU.
 
     Observation: 17 float32 (see :mod:`sim_fmu.contract`). Actions: ``Discrete(7)``
-    steering commands or ``Box(0, 1, (2,))`` motor powers, chosen at construction.
+    steering commands or ``Box(0, 1, (2,))`` motor powers, chosen at construction; the
+    steering commands map to motor powers through ``motor_table`` (default: the
+    contract's ``DISCRETE_MOTOR_TABLE``; a policy built for another table carries it).
     Reward: ``scale * (d(t-1) - d(t))`` plus +1 on reaching the target and -1 on a
     collision; both end the episode (``terminated``), the time limit truncates it.
     ``info`` carries ``is_success``, ``collision`` and ``distance_m``.
@@ -41,7 +43,7 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
 
     def __init__(self, scenario: str | Path | Scenario = "training",
                  action_mode: ActionMode | str = ActionMode.DISCRETE, render_mode: str | None = None,
-                 fmu_path: str | Path | None = None):
+                 fmu_path: str | Path | None = None, motor_table: np.ndarray | None = None):
         self.scenario = load_scenario(scenario)
         self.action_mode = ActionMode(action_mode)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -49,7 +51,7 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
         self.render_mode = render_mode
         self.observation_space = observation_space()
         self.action_space = action_space(self.action_mode)
-        self._task = NavTask(self.scenario, 1, self.action_mode, fmu_path)
+        self._task = NavTask(self.scenario, 1, self.action_mode, fmu_path, motor_table)
         self._trail: list[tuple[float, float]] = []
         self._needs_restart = True
 

@@ -13,7 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_fmu.contract import N_OBS, N_RAYS, ActionMode, build_observation, motor_powers, target_geometry
+from sim_fmu.contract import (
+    DISCRETE_MOTOR_TABLE,
+    N_OBS,
+    N_RAYS,
+    ActionMode,
+    build_observation,
+    check_motor_table,
+    motor_powers,
+    target_geometry,
+)
 from sim_fmu.fmu import LIDAR_FIELDS, BatchFmu, ResetRequest
 from sim_fmu.scenario import Scenario, StartMode, TargetMode
 
@@ -39,10 +48,11 @@ class NavTask:
     """The mapless navigation task of the paper on ``n_boats`` independent boats."""
 
     def __init__(self, scenario: Scenario, n_boats: int, action_mode: ActionMode,
-                 fmu_path: str | Path | None = None):
+                 fmu_path: str | Path | None = None, motor_table: np.ndarray | None = None):
         self.scenario = scenario
         self.n = n_boats
         self.action_mode = action_mode
+        self.motor_table = DISCRETE_MOTOR_TABLE if motor_table is None else check_motor_table(motor_table)
         from sim_fmu import build
 
         path = fmu_path if fmu_path is not None else build.cached_fmu(n_boats)
@@ -171,7 +181,7 @@ class NavTask:
         they report reward 0 and neither termination nor truncation. The returned arrays
         are the task's buffers, overwritten by the next step.
         """
-        powers = motor_powers(action, self.action_mode)
+        powers = motor_powers(action, self.action_mode, self.motor_table)
         if resetting is None:
             self.fmu.inputs[:] = powers
         else:
