@@ -110,6 +110,19 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ship(args: argparse.Namespace) -> int:
+    from training.ship import ShipConfig, ship
+
+    cfg = ShipConfig([Path(r) for r in args.runs], args.name, Path(args.dest), args.eval_episodes,
+                     args.test_episodes, args.seed, args.run_by)
+    prov = ship(cfg)
+    t = prov["test_scenario_targets_unshielded_env"]
+    print(f"shipped {prov['algorithm']} seed {prov['seed']} as {cfg.dest / cfg.name}.onnx: "
+          f"{t['reached']}/{t['episodes']} test-scenario targets, {t['collisions']} collisions, "
+          f"{t['timeouts']} time-outs")
+    return 0
+
+
 def _cmd_bench_sitl(args: argparse.Namespace) -> int:
     from sim_fmu.sitl.bench import run_sitl_bench
 
@@ -316,6 +329,20 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
     _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)
+
+    sh = sub.add_parser("ship", help="choose the best of several training runs and install it as a shipped policy",
+                        description="Each run's policy.onnx flies the evaluation scenario's targets; the one that "
+                                    "reaches most (ties: higher training success) then sails the unseen test "
+                                    "scenario and is installed with its shield index, report and provenance.")
+    sh.add_argument("runs", nargs="+", help="finished, verified `aquashield train` output folders")
+    sh.add_argument("--name", required=True, choices=["discrete", "continuous"], help="which shipped policy to replace")
+    sh.add_argument("--dest", default="policies", help="policy folder (default: policies)")
+    sh.add_argument("--eval-episodes", type=_positive_int, default=36,
+                    help="evaluation-scenario episodes per run (default: 36)")
+    sh.add_argument("--test-episodes", type=_positive_int, default=48, help="test-scenario episodes (default: 48)")
+    sh.add_argument("--seed", type=_non_negative_int, default=0, help="seed of both evaluations (default: 0)")
+    sh.add_argument("--run-by", help="the command that trained the runs (a benchmark), for the provenance")
+    sh.set_defaults(func=_cmd_ship)
 
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",
                        description="Exit codes: 0 holds, 1 violated, 3 unknown, 2 error.")
