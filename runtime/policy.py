@@ -80,11 +80,15 @@ class Policy:
             self.observation_meta = json.loads(meta.get("aquashield.observation", "{}"))
         except ValueError as e:
             raise PolicyError(f"{self.path}: unreadable aquashield metadata ({e})") from None
-        self.motor_table = np.asarray(action.get("motor_table"), np.float64) if self.discrete else None
-        if self.discrete and (self.motor_table is None or self.motor_table.shape != (7, 2)):
-            from sim_fmu.contract import DISCRETE_MOTOR_TABLE
+        self.motor_table = None
+        if self.discrete:
+            from sim_fmu.contract import DISCRETE_MOTOR_TABLE, check_motor_table
 
-            self.motor_table = DISCRETE_MOTOR_TABLE
+            try:  # a model without the table in its metadata flies the contract's
+                self.motor_table = check_motor_table(action.get("motor_table", DISCRETE_MOTOR_TABLE))
+            except ValueError as e:
+                raise PolicyError(f"{self.path}: metadata aquashield.action: {e}; export the policy again with "
+                                  "`aquashield train`") from None
         self._outputs = [self.output, "h_out", "c_out"] if self.recurrent else [self.output]
         self.reset()
         for _ in range(warmup):

@@ -85,6 +85,25 @@ def test_policy_contract_is_checked(tmp_path):
     assert p.discrete and not p.recurrent and p.observation_meta["lidar_range_m"] == 10.0
     d = p.decide(np.array([1.0] * 15 + [0.3, 0.25], np.float32))
     assert d.action in (0, 1, 2)  # target to starboard, nothing near: turn right
+    assert np.array_equal(p.decide(np.array([1.0] * 15 + [0.3, 0.25], np.float32)).motors,
+                          p.motor_table[d.action])  # the table the metadata carries
+
+
+def test_a_damaged_motor_table_in_the_metadata_is_refused(tmp_path):
+    import json
+
+    import onnx
+
+    path = write_reference_policy(tmp_path / "r.onnx", True)
+    model = onnx.load(path)
+    for prop in model.metadata_props:
+        if prop.key == "aquashield.action":
+            action = json.loads(prop.value)
+            action["motor_table"] = [[1.0, 2.0]] * 7
+            prop.value = json.dumps(action)
+    onnx.save(model, path)
+    with pytest.raises(PolicyError, match=r"metadata aquashield.action: motor table .* powers in \[-1, 1\]"):
+        Policy(path)
 
 
 def test_recurrent_policy_state_is_carried_and_reset(tmp_path):
