@@ -133,10 +133,10 @@ def _install(run: Path, dest: Path, name: str, prov: dict) -> None:
             if f.is_file():
                 with open(f, "rb") as fh:
                     os.fsync(fh.fileno())
-        old_report = dest / f"{name}_report"
-        if old_report.exists():
-            shutil.rmtree(old_report)
-        os.replace(stage / f"{name}_report", old_report)
+        report = dest / f"{name}_report"
+        if report.exists():  # a folder cannot replace a full one: move the old one into the stage
+            os.replace(report, stage / "replaced_report")
+        os.replace(stage / f"{name}_report", report)
         for suffix in (".onnx", ".shield", ".provenance.json"):
             os.replace(stage / f"{name}{suffix}", dest / f"{name}{suffix}")
     finally:

@@ -54,6 +54,11 @@ def test_the_best_run_on_the_evaluation_targets_is_installed(runs):
     test = evaluate_policy(dest / "discrete.onnx", "test", 4, 0)
     assert prov["test_scenario_targets_unshielded_env"]["reached"] == test["reached"]
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]  # no staging left behind
+    other = next(r for r in candidates if r != chosen)
+    ship(ShipConfig([other], "discrete", dest, eval_episodes=4, test_episodes=4), log=lambda _m: None)
+    assert (dest / "discrete.onnx").read_bytes() == (other / "policy.onnx").read_bytes()
+    assert (dest / "discrete_report" / "report.md").read_bytes() == (other / "report" / "report.md").read_bytes()
+    assert not [p for p in dest.iterdir() if p.name.startswith(".")]
 
 
 def test_unusable_runs_are_refused_with_the_fix(runs, tmp_path):
