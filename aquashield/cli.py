@@ -335,7 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "reaches most (ties: higher training success) then sails the unseen test "
                                     "scenario and is installed with its shield index, report and provenance.")
     sh.add_argument("runs", nargs="+", help="finished, verified `aquashield train` output folders")
-    sh.add_argument("--name", required=True, choices=["discrete", "continuous"], help="which shipped policy to replace")
+    from training.ship import NAMES
+
+    sh.add_argument("--name", required=True, choices=NAMES, help="which shipped policy to replace")
     sh.add_argument("--dest", default="policies", help="policy folder (default: policies)")
     sh.add_argument("--eval-episodes", type=_positive_int, default=36,
                     help="evaluation-scenario episodes per run (default: 36)")

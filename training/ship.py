@@ -18,11 +18,11 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-KINDS = {"discrete": ("rainbow", "grainbow", "per"), "continuous": ("ppo", "gppo", "peppo")}
-"""Policy names and the algorithms whose runs can fill them."""
+NAMES = ("discrete", "continuous")
+"""Shipped policy names: a value-based run fills ``discrete``, a policy-gradient run ``continuous``."""
 
 
 class ShipError(ValueError):
@@ -41,10 +41,11 @@ class ShipConfig:
     seed: int = 0
     run_by: str | None = None
     """The command that trained the runs (a benchmark), recorded beside each run's own."""
-    extra: dict = field(default_factory=dict)
 
 
 def _candidate(run: Path, name: str) -> dict:
+    from training.train import Algo  # torch: only when shipping, not for the CLI's parser
+
     need = [run / "summary.json", run / "policy.onnx", run / "policy.shield", run / "report" / "report.md"]
     missing = [str(p) for p in need if not p.exists()]
     if missing:
@@ -55,9 +56,11 @@ def _candidate(run: Path, name: str) -> dict:
         algo = summary["algo"]
     except (ValueError, KeyError) as e:
         raise ShipError(f"{run / 'summary.json'} is unreadable ({e}); rerun the training with --resume") from None
-    if algo not in KINDS[name]:
+    discrete = name == "discrete"
+    if Algo(algo).value_based != discrete:
+        fits = [a.value for a in Algo if a.value_based == discrete]
         raise ShipError(f"run {run} trained {algo!r}, which does not make a {name} policy "
-                        f"(use a run of {', '.join(KINDS[name])})")
+                        f"(use a run of {', '.join(fits)})")
     return summary
 
 
@@ -72,8 +75,8 @@ def ship(cfg: ShipConfig, log=print) -> dict:
     from aquashield.evaluate import evaluate_policy
     from runtime.policy import Policy
 
-    if cfg.name not in KINDS:
-        raise ShipError(f"policy name {cfg.name!r} is not one of {', '.join(KINDS)}")
+    if cfg.name not in NAMES:
+        raise ShipError(f"policy name {cfg.name!r} is not one of {', '.join(NAMES)}")
     if not cfg.runs:
         raise ShipError("no candidate runs given")
     summaries = [_candidate(r, cfg.name) for r in cfg.runs]
@@ -85,8 +88,8 @@ def ship(cfg: ShipConfig, log=print) -> dict:
         training_rate = float(pol.metadata.get("aquashield.success_rate", summary["final_success_rate"]))
         ev = evaluate_policy(run / "policy.onnx", "evaluation", cfg.eval_episodes, cfg.seed)
         log(f"{run}: {ev['reached']}/{cfg.eval_episodes} evaluation targets, training success {training_rate:.2f}")
-        scored.append((ev["reached"], training_rate, run, summary, ev))
-    reached, training_rate, run, summary, ev = max(scored, key=lambda s: (s[0], s[1]))
+        scored.append((ev["reached"], training_rate, run, summary))
+    reached, training_rate, run, summary = max(scored, key=lambda s: (s[0], s[1]))
     test = evaluate_policy(run / "policy.onnx", "test", cfg.test_episodes, cfg.seed)
     log(f"chosen {run}: {test['reached']}/{cfg.test_episodes} test targets")
     sha = hashlib.sha256((run / "policy.onnx").read_bytes()).hexdigest()
@@ -115,7 +118,6 @@ def ship(cfg: ShipConfig, log=print) -> dict:
                     "AquaticNavEnv, the ONNX policy through runtime.policy.Policy")},
         "onnx_sha256": sha,
         "verification": summary.get("verification", []),
-        **cfg.extra,
     }
     _install(run, cfg.dest, cfg.name, prov)
     return prov

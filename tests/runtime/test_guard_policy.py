@@ -85,8 +85,7 @@ def test_policy_contract_is_checked(tmp_path):
     assert p.discrete and not p.recurrent and p.observation_meta["lidar_range_m"] == 10.0
     d = p.decide(np.array([1.0] * 15 + [0.3, 0.25], np.float32))
     assert d.action in (0, 1, 2)  # target to starboard, nothing near: turn right
-    assert np.array_equal(p.decide(np.array([1.0] * 15 + [0.3, 0.25], np.float32)).motors,
-                          p.motor_table[d.action])  # the table the metadata carries
+    assert np.array_equal(d.motors, p.motor_table[d.action])  # the table the metadata carries
 
 
 def test_a_damaged_motor_table_in_the_metadata_is_refused(tmp_path):
