@@ -7,8 +7,14 @@ already add parameter noise, so noisy nets are left out). The distributional (C5
 is not implemented; see the training notes in docs/training.md.
 
 Recurrent policies store the LSTM state before and after each transition in the replay
-("stored state", as R2D2 calls it, without burn-in): the Q function is learned as a
-function of (observation, state), which is what the policy sees at run time.
+("stored state", as R2D2 calls it): the Q function is learned as a function of
+(observation, state), which is what the policy sees at run time. With ``history`` = 0
+the gradient stops at the stored state, so the LSTM never learns what to remember; with
+``history`` = K each replayed transition also carries the K observations before it in its
+episode, and the learner re-runs the LSTM from the state stored K steps earlier through
+the transition's next observation, back-propagating through the whole window
+(truncated BPTT; R2D2's burn-in, with the gradient kept) for both the prediction and
+the double-Q target.
 
 The agent steps a vector of environments: :meth:`Rainbow.act` takes the batch of
 observations, :meth:`Rainbow.observe` the batch of results, with a mask of the
@@ -17,6 +23,7 @@ environments whose step was an autoreset (ignored, Gymnasium NEXT_STEP semantics
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +63,16 @@ class RainbowConfig:
     beta_episodes: int = 2000
     """Episodes over which beta reaches 1."""
     grad_clip: float = 10.0
+    history: int = 0
+    """Recurrent policies: observations before each replayed transition that the learner
+    re-runs the LSTM over with gradients (0: the stored state only)."""
+
+
+def double_q_target(reward: torch.Tensor, discount: torch.Tensor, q_next_online: torch.Tensor,
+                    q_next_target: torch.Tensor) -> torch.Tensor:
+    """R + discount * Q_target(s', argmax_a Q_online(s', a))."""
+    a_star = q_next_online.argmax(dim=1, keepdim=True)
+    return reward + discount * q_next_target.gather(1, a_star)[:, 0]
 
 
 class Rainbow:
@@ -66,8 +83,14 @@ class Rainbow:
         self.target = QNet(arch)
         self.target.load_state_dict(self.q.state_dict())
         self.opt = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
+        if cfg.history < 0:
+            raise ValueError(f"history={cfg.history} must be 0 (stored state only) or a positive number of steps")
+        self.history = cfg.history if arch is Arch.LSTM else 0
         self.replay = PrioritizedReplay(cfg.buffer, self.q.body.fc1.in_features,
-                                        LSTM_SIZE if arch is Arch.LSTM else 0, cfg.alpha, seed=seed)
+                                        LSTM_SIZE if arch is Arch.LSTM else 0, cfg.alpha, seed=seed,
+                                        window=self.history + cfg.n_step + 1 if self.history else 0)
+        self._past: list[deque] = [deque(maxlen=self.history) for _ in range(num_envs)]
+        """Per environment, the (observation, state before it) of the episode's last steps."""
         self.nstep = NStep(num_envs, cfg.n_step, cfg.gamma)
         self.rng = np.random.default_rng(seed)
         self.epsilon = cfg.eps_start
@@ -86,6 +109,8 @@ class Rainbow:
     def begin_episodes(self, envs: np.ndarray) -> None:
         """Zeroes the recurrent state of the environments whose episode starts now."""
         self.state = zero_state_where(self.state, envs)
+        for e in np.flatnonzero(envs):
+            self._past[e].clear()
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -102,12 +127,16 @@ class Rainbow:
         for e in range(self.num_envs):
             if ignore[e]:
                 continue
-            s = ns = None
+            s = ns = history = None
             if self.state is not None:
                 s = (self._prev_state[0][e].numpy(), self._prev_state[1][e].numpy())
                 ns = (self.state[0][e].numpy(), self.state[1][e].numpy())
+            if self.history:
+                past = self._past[e]
+                history = ([o for o, _ in past], past[0][1] if past else s)
+                past.append((obs[e].copy(), s))
             for t in self.nstep.push(e, obs[e], int(actions[e]), float(rewards[e]), next_obs[e],
-                                     bool(terminated[e]), bool(truncated[e]), s, ns):
+                                     bool(terminated[e]), bool(truncated[e]), s, ns, history):
                 self.replay.add(t)
                 self.collected += 1
                 self._debt += self.cfg.updates_per_step
@@ -144,13 +173,31 @@ class Rainbow:
         with torch.no_grad():
             if q_next_online is None:
                 q_next_online = self.q(next_obs, next_state)[0]
-            a_star = q_next_online.argmax(dim=1, keepdim=True)
-            q_next = self.target(next_obs, next_state)[0].gather(1, a_star)[:, 0]
-            return reward + discount * q_next
+            return double_q_target(reward, discount, q_next_online, self.target(next_obs, next_state)[0])
+
+    def _window_q(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """For windowed replay: online Q at each transition's first step (with gradients
+        through the window), online and target Q at its next observation (no gradients)."""
+        rb = self.replay
+        obs = torch.as_tensor(rb.window_obs[idx]).transpose(0, 1)  # (W, B, obs)
+        st = torch.as_tensor(rb.window_state[idx])
+        state = (st[:, 0], st[:, 1])
+        no_starts = torch.zeros(obs.shape[:2], dtype=torch.bool)
+        rows = torch.arange(len(idx))
+        first, last = torch.as_tensor(rb.window_first[idx]), torch.as_tensor(rb.window_last[idx])
+        q_seq = self.q.head(self.q.body.sequence(obs, no_starts, state)[0])
+        with torch.no_grad():
+            q_target = self.target.head(self.target.body.sequence(obs, no_starts, state)[0])[last, rows]
+        return q_seq[first, rows], q_seq[last, rows].detach(), q_target
 
     def update(self) -> float:
         c, rb = self.cfg, self.replay
         idx, w = rb.sample(c.batch, self.beta)
+        if rb.window:
+            q_all, q_next_online, q_next_target = self._window_q(idx)
+            target = double_q_target(torch.as_tensor(rb.reward[idx]), torch.as_tensor(rb.discount[idx]),
+                                     q_next_online, q_next_target)
+            return self._step(idx, w, q_all, target)
         obs = torch.as_tensor(rb.obs[idx])
         next_obs = torch.as_tensor(rb.next_obs[idx])
         state = next_state = None
@@ -163,6 +210,11 @@ class Rainbow:
         q_all = both[:c.batch]
         target = self.td_targets(torch.as_tensor(rb.reward[idx]), torch.as_tensor(rb.discount[idx]), next_obs,
                                  next_state, both[c.batch:].detach())
+        return self._step(idx, w, q_all, target)
+
+    def _step(self, idx: np.ndarray, w: np.ndarray, q_all: torch.Tensor, target: torch.Tensor) -> float:
+        """One gradient step on the importance-weighted Huber loss; refreshes the priorities."""
+        c, rb = self.cfg, self.replay
         q = q_all.gather(1, torch.as_tensor(rb.action[idx])[:, None])[:, 0]
         td = target - q
         loss = (torch.as_tensor(w) * functional.smooth_l1_loss(q, target, reduction="none")).mean()
@@ -190,7 +242,8 @@ class Rainbow:
                 "replay": self.replay.state_dict(), "nstep": [list(q) for q in self.nstep.queues],
                 "rng": self.rng.bit_generator.state, "epsilon": self.epsilon, "episodes": self.episodes,
                 "updates": self.updates, "collected": self.collected, "debt": self._debt,
-                "state": None if self.state is None else [t.clone() for t in self.state]}
+                "state": None if self.state is None else [t.clone() for t in self.state],
+                "past": [list(p) for p in self._past]}
 
     def load_state_dict(self, d: dict) -> None:
         self.q.load_state_dict(d["q"])
@@ -204,3 +257,6 @@ class Rainbow:
         self.epsilon, self.episodes, self.updates = d["epsilon"], d["episodes"], d["updates"]
         self.collected, self._debt = d["collected"], d["debt"]
         self.state = None if d["state"] is None else tuple(d["state"])
+        for p, items in zip(self._past, d.get("past", [[]] * self.num_envs), strict=True):
+            p.clear()
+            p.extend(items)

@@ -9,7 +9,11 @@
 * :class:`PrioritizedReplay`: a ring buffer of n-step transitions, new ones at the
   current maximum priority, importance weights (N P(i))^-beta / max.
 
-Recurrent agents store the LSTM state before and after each transition with it.
+Recurrent agents store the LSTM state before and after each transition with it, and
+optionally a window of the episode's observations around it (:class:`Window`): the
+``history`` observations before the transition's first one and the steps up to its next
+observation, with the state stored before the window's first step, so that the learner
+can re-run the LSTM over the window with gradients through it.
 """
 
 from __future__ import annotations
@@ -89,6 +93,23 @@ class Transition:
     """gamma^n for a bootstrapped n-step transition, 0 when it ends in a terminal state."""
     state: tuple[np.ndarray, np.ndarray] | None = None
     next_state: tuple[np.ndarray, np.ndarray] | None = None
+    window: Window | None = None
+
+
+@dataclass
+class Window:
+    """The observations (W, obs_dim) a recurrent learner re-runs for one transition: up to
+    ``history`` earlier steps of the same episode, the transition's first observation at
+    ``first``, the intermediate ones and its next observation at ``last`` (= W - 1);
+    ``state`` is the LSTM state stored before ``obs[0]``."""
+
+    obs: np.ndarray
+    state: tuple[np.ndarray, np.ndarray]
+    first: int
+
+    @property
+    def last(self) -> int:
+        return len(self.obs) - 1
 
 
 class NStep:
@@ -103,18 +124,26 @@ class NStep:
         self.queues: list[deque] = [deque() for _ in range(num_envs)]
 
     def _emit(self, q: deque, next_obs, next_state, terminal: bool) -> Transition:
-        ret, k = 0.0, 0
-        for k, (_, _, r, _) in enumerate(q):
-            ret += self.gamma**k * r
-        obs, action, _, state = q[0]
+        ret = 0.0
+        for k, item in enumerate(q):
+            ret += self.gamma**k * item[2]
+        obs, action, _, state, history = q[0]
         discount = 0.0 if terminal else self.gamma ** len(q)
-        return Transition(obs, action, ret, next_obs, discount, state, next_state)
+        window = None
+        if history is not None:
+            before, first_state = history
+            steps = [*before, *(item[0] for item in q), next_obs]
+            window = Window(np.stack(steps), first_state, len(before))
+        return Transition(obs, action, ret, next_obs, discount, state, next_state, window)
 
     def push(self, env: int, obs, action: int, reward: float, next_obs, terminated: bool, truncated: bool,
-             state=None, next_state=None) -> list[Transition]:
-        """Adds one step of environment ``env``; returns the n-step transitions now complete."""
+             state=None, next_state=None, history=None) -> list[Transition]:
+        """Adds one step of environment ``env``; returns the n-step transitions now complete.
+        ``history``, for windowed replay: (the episode's observations before ``obs``, at most
+        the window's history, and the LSTM state stored before the first of them, or before
+        ``obs`` when there are none)."""
         q = self.queues[env]
-        q.append((obs, action, reward, state))
+        q.append((obs, action, reward, state, history))
         out = []
         if terminated or truncated:
             while q:  # every suffix of the episode's tail
@@ -130,7 +159,7 @@ class PrioritizedReplay:
     """Ring buffer of n-step transitions with proportional prioritization."""
 
     def __init__(self, capacity: int, obs_dim: int, state_dim: int = 0, alpha: float = 0.6, eps: float = 1e-3,
-                 seed: int = 0):
+                 seed: int = 0, window: int = 0):
         self.capacity, self.alpha, self.eps = capacity, alpha, eps
         self.obs = np.zeros((capacity, obs_dim), np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), np.float32)
@@ -141,6 +170,15 @@ class PrioritizedReplay:
         if state_dim:
             self.state = np.zeros((capacity, 2, state_dim), np.float32)
             self.next_state = np.zeros((capacity, 2, state_dim), np.float32)
+        self.window = window
+        """Longest stored window (history + n-step + 1 observations); 0: none stored."""
+        if window:
+            if not state_dim:
+                raise ValueError("a replay of observation windows needs the recurrent state (state_dim > 0)")
+            self.window_obs = np.zeros((capacity, window, obs_dim), np.float32)
+            self.window_state = np.zeros((capacity, 2, state_dim), np.float32)
+            self.window_first = np.zeros(capacity, np.int64)
+            self.window_last = np.zeros(capacity, np.int64)
         self.tree = SumTree(capacity)
         self.max_priority = 1.0
         self.pos = 0
@@ -157,6 +195,15 @@ class PrioritizedReplay:
         if self.state_dim:
             self.state[i] = np.stack(t.state)
             self.next_state[i] = np.stack(t.next_state)
+        if self.window:
+            w = t.window
+            if w is None or len(w.obs) > self.window:
+                raise ValueError(f"transition window of {None if w is None else len(w.obs)} steps does not fit the "
+                                 f"replay's {self.window}")
+            self.window_obs[i, :len(w.obs)] = w.obs
+            self.window_obs[i, len(w.obs):] = 0.0
+            self.window_state[i] = np.stack(w.state)
+            self.window_first[i], self.window_last[i] = w.first, w.last
         self.tree.set([i], self.max_priority**self.alpha)
         self.pos = (i + 1) % self.capacity
         self.count = min(self.count + 1, self.capacity)
@@ -175,10 +222,14 @@ class PrioritizedReplay:
         self.max_priority = max(self.max_priority, float(pr.max()))
         self.tree.set(idx, pr**self.alpha)
 
+    _WINDOW = ("window_obs", "window_state", "window_first", "window_last")
+
     def state_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("obs", "next_obs", "action", "reward", "discount")}
         if self.state_dim:
             d["state"], d["next_state"] = self.state, self.next_state
+        if self.window:
+            d.update({k: getattr(self, k) for k in self._WINDOW})
         d.update(tree=self.tree.tree, max_priority=self.max_priority, pos=self.pos, count=self.count,
                  rng=self.rng.bit_generator.state)
         return d
@@ -186,6 +237,7 @@ class PrioritizedReplay:
     def load_state_dict(self, d: dict) -> None:
         names = ("obs", "next_obs", "action", "reward", "discount")
         names += ("state", "next_state") if self.state_dim else ()
+        names += self._WINDOW if self.window else ()
         for k in names:
             getattr(self, k)[...] = d[k]
         self.tree.tree[...] = d["tree"]

@@ -9,7 +9,7 @@ from torch import nn
 
 from training.nets import Arch
 from training.ppo import PPO, RunningNorm, clipped_surrogate, gae
-from training.rainbow import Rainbow
+from training.rainbow import Rainbow, RainbowConfig
 
 
 class _FixedQ(nn.Module):
@@ -77,3 +77,57 @@ def test_begin_episodes_zeroes_only_the_new_episodes_state(cls):
     agent.begin_episodes(np.array([False, True, False]))
     assert torch.equal(agent.state[0][0], h[0]) and torch.equal(agent.state[0][2], h[2])
     assert float(agent.state[0][1].abs().sum()) == 0.0 and float(agent.state[1][1].abs().sum()) == 0.0
+
+
+def _sail(agent: Rainbow, steps: int, ends: dict[int, int], seed: int = 0) -> dict[tuple[int, int], np.ndarray]:
+    """Steps ``agent`` through random observations on its environments (episode of env e
+    ends at step ``ends[e]``, gymnasium NEXT_STEP autoreset after it, as training runs them)
+    and returns the Q values it computed while acting, keyed (env, step)."""
+    rng = np.random.default_rng(seed)
+    n = agent.num_envs
+    fresh, ignore = np.ones(n, bool), np.zeros(n, bool)
+    obs = rng.random((n, 17)).astype(np.float32)
+    acted = {}
+    for t in range(steps):
+        agent.begin_episodes(fresh)
+        with torch.no_grad():
+            q, _ = agent.q(torch.as_tensor(obs), agent.state)
+        for e in range(n):
+            acted[e, t] = q[e].numpy().copy()
+        actions = agent.act(obs)
+        nobs = rng.random((n, 17)).astype(np.float32)
+        term = np.array([ends.get(e) == t for e in range(n)])
+        agent.observe(obs, actions, np.zeros(n), nobs, term, np.zeros(n, bool), ignore)
+        fresh, ignore, obs = ignore, term, nobs
+    return acted
+
+
+def test_windowed_replay_rebuilds_the_state_the_policy_acted_with():
+    cfg = RainbowConfig(history=4, n_step=3, learning_starts=10**9)
+    agent = Rainbow(Arch.LSTM, 2, cfg)
+    acted = _sail(agent, 12, {0: 5})  # env 0: an episode of 6 steps, then a new one
+    rb = agent.replay
+    assert len(rb) > 0 and rb.window == 4 + 3 + 1
+    for i in range(len(rb)):
+        q_first, q_next, q_target = agent._window_q(np.array([i]))
+        # the replayed prediction equals the Q the agent acted on (the network has not changed)
+        matches = [k for k, q in acted.items() if np.allclose(q, q_first[0].detach().numpy(), atol=1e-6)]
+        assert matches, f"replayed transition {i} matches no acted step"
+        assert torch.allclose(q_next, q_target)  # target network is still a copy
+        # the window holds at most 4 earlier steps and never reaches into a finished episode
+        env, step = matches[0]
+        first = int(rb.window_first[i])
+        assert first == min(4, step if env == 1 or step <= 5 else step - 7)
+
+
+def test_windowed_replay_learns_and_round_trips_its_state():
+    cfg = RainbowConfig(history=3, learning_starts=8, batch=4)
+    agent = Rainbow(Arch.LSTM, 2, cfg)
+    _sail(agent, 20, {1: 9})
+    assert agent.updates > 0
+    other = Rainbow(Arch.LSTM, 2, cfg)
+    other.load_state_dict(agent.state_dict())
+    assert np.array_equal(other.replay.window_obs, agent.replay.window_obs)
+    assert [len(p) for p in other._past] == [len(p) for p in agent._past]
+    with pytest.raises(ValueError, match="history=-1"):
+        Rainbow(Arch.LSTM, 1, RainbowConfig(history=-1))
