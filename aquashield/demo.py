@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.files import write_atomic
+
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 COMPANION_SYSID = 245
 
@@ -331,8 +333,6 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
         shield_interventions=rt["interventions"], deadline_misses=rt["deadline_misses"],
         failsafe_cycles=rt["failsafe_cycles"], latency_p50_ms=lat["p50"] if lat else None,
         latency_p99_ms=lat["p99"] if lat else None, simulated_s=status["time_s"], wall_clock_s=wall, out=str(out))
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(asdict(summary), indent=1))
-    os.replace(tmp, out / "summary.json")
+    write_atomic(out / "summary.json", json.dumps(asdict(summary), indent=1))
     _plot_and_report(cfg, out, scenario, rt, status, summary, provenance, policy_path, index)
     return summary

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.files import write_atomic
 from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
 from runtime.guard import ShieldGuard
 from runtime.link import RuntimeLink, load_signing_key, mavlink
@@ -597,9 +598,7 @@ def run_daemon(mavlink_url: str, policy: str, shield: str | None, cfg: RuntimeCo
         d.close()
     print("runtime: summary " + json.dumps(s), flush=True)
     if d.log_dir is not None:
-        tmp = d.log_dir / "summary.json.tmp"
-        tmp.write_text(json.dumps(s, indent=1))
-        os.replace(tmp, d.log_dir / "summary.json")
+        write_atomic(d.log_dir / "summary.json", json.dumps(s, indent=1))
     return s
 
 

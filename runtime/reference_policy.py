@@ -25,6 +25,7 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from aquashield.files import write_atomic
 from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_OBS, N_RAYS, OBS_BEARING, OBS_HIGH, OBS_LOW, RAY_ANGLES_DEG
 
 TURN = np.array([1.0, 2 / 3, 1 / 3, 0.0, -1 / 3, -2 / 3, -1.0])
@@ -94,7 +95,5 @@ def write_reference_policy(path: str | Path, discrete: bool = True, gain: float 
         "aquashield.seed": "0",
         "aquashield.commit": "n/a"})
     onnx.checker.check_model(model)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(model.SerializeToString())
-    tmp.replace(path)
+    write_atomic(path, model.SerializeToString())
     return path

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import struct
 from dataclasses import dataclass
 from operator import le
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.files import write_atomic
 from shield.bab import Label, Result, Tree
 from shield.spec import Spec
 
@@ -82,9 +82,7 @@ def write_index(path: str | Path, model_sha256: str, results: list[tuple[Spec, R
                         separators=(",", ":")).encode()
     body = MAGIC + struct.pack("<II", VERSION, len(header)) + _pad(header) + b"".join(blobs)
     data = body + hashlib.sha256(body).digest()
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    write_atomic(path, data)
     return path
 
 

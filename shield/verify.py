@@ -7,7 +7,6 @@ unknown (none violated), 2 error (bad model, property or arguments).
 from __future__ import annotations
 
 import json
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.backend import LOCAL, Backend
+from aquashield.files import atomic_path, write_atomic
 from shield.bab import Label, Method, Outcome, Result, ort_confirmer, verify
 from shield.estimate import estimate_violation
 from shield.index import write_index
@@ -151,9 +151,7 @@ def write_report(folder: Path, cfg: VerifyConfig, net: Network, results: list[tu
             pngs.append(png)
             lines += ["", f"![{spec.name}]({png.name})"]
     text = "\n".join(lines) + "\n"
-    tmp = folder / "report.md.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, folder / "report.md")
+    write_atomic(folder / "report.md", text)
     return folder / "report.md"
 
 
@@ -199,9 +197,8 @@ def plot_violations(path: Path, spec: Spec, res: Result) -> Path | None:
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(f"{spec.name}: violated and unknown regions (white: holds), projected on the two most split "
                  "inputs", fontsize=8)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     return path
 
 

@@ -7,7 +7,6 @@ summary. It stands in for ``aquashield demo`` until the SITL and runtime issues 
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from aquashield.files import write_atomic
 from sim_fmu.baseline import DwaController
 from sim_fmu.contract import ActionMode
 from sim_fmu.env import AquaticNavEnv
@@ -83,7 +83,5 @@ def run_demo(out_dir: str | Path = "demo_output", scenario: str = "evaluation", 
         collisions=outcomes.count("collision"), timeouts=outcomes.count("timeout"),
         mean_time_to_target_s=float(np.mean(times)) if times else None, simulated_s=steps * 0.1,
         wall_clock_s=wall, trajectory_png=str(png))
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(asdict(summary), indent=2))
-    os.replace(tmp, out / "summary.json")
+    write_atomic(out / "summary.json", json.dumps(asdict(summary), indent=2))
     return summary

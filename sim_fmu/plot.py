@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.files import atomic_path
 from sim_fmu.contract import RAY_ANGLES_DEG
 from sim_fmu.scenario import Scenario
 
@@ -83,9 +84,8 @@ def _finish(fig, ax, path: str | Path, title: str, legend: dict[str, str], ncol:
     ax.set_title(title, fontsize=10, pad=22, loc="left")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png")
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     return path
 
 

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.backend import LOCAL, Backend
+from aquashield.files import atomic_path, write_atomic
 from training.errors import TrainError
 
 ALGOS = ("rainbow", "grainbow", "per", "ppo", "gppo", "peppo")
@@ -247,9 +248,8 @@ def _plot(cfg: BenchTrainConfig, curves: dict[str, np.ndarray]) -> Path:
             ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     path = cfg.out / "curves.png"
-    tmp = path.with_name("curves.png.tmp")
-    fig.savefig(tmp, format="png")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     return path
 
 
@@ -278,9 +278,7 @@ def _write_table(cfg: BenchTrainConfig, table: dict) -> None:
                      f"{_fmt(t.get('violation_estimate'), 100, 3, unit=' %')} |")
     text = "\n".join(lines) + "\n"
     for name, data in (("table.md", text), ("table.json", json.dumps(table, indent=2) + "\n")):
-        tmp = cfg.out / (name + ".tmp")
-        tmp.write_text(data)
-        os.replace(tmp, cfg.out / name)
+        write_atomic(cfg.out / name, data)
 
 
 def run(cfg: BenchTrainConfig, progress: bool = True, summary_only: bool = False) -> str:

@@ -19,7 +19,6 @@ runs ``onnx.checker`` and compares onnxruntime with the torch model on random in
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ import onnx
 import torch
 from onnx import TensorProto, helper, numpy_helper
 
+from aquashield.files import atomic_path
 from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_OBS, OBS_HIGH, OBS_LOW
 from training.errors import ExportError
 from training.nets import LSTM_SIZE, PolicyNet, QNet
@@ -135,9 +135,8 @@ def export_policy(net: QNet | PolicyNet, path: str | Path, metadata: dict[str, s
     helper.set_model_props(model, metadata)
     onnx.checker.check_model(model, full_check=True)
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    onnx.save(model, str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        onnx.save(model, str(tmp))
     return path
 
 

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from aquashield.backend import LOCAL, Backend
+from aquashield.files import write_atomic
 from sim_fmu.contract import ActionMode
 from sim_fmu.vector_env import AquaticNavVectorEnv
 from training.errors import TrainError
@@ -119,22 +120,24 @@ class TrainConfig:
             raise ValueError(f"workers={self.workers} must be at least 1")
 
 
-def git_commit() -> str:
+_HERE = Path(__file__).resolve().parent
+
+
+def git_commit(where: Path = _HERE) -> str:
+    """The commit of the code that trains, with ``-dirty`` when tracked files differ from
+    it (the run is then not reproducible from the commit alone); "unknown" outside git."""
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", *args], cwd=where, capture_output=True, text=True, timeout=10)
+
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=10)
+        head = git("rev-parse", "HEAD")
+        if head.returncode != 0:
+            return "unknown"
+        status = git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return out.stdout.strip() if out.returncode == 0 else "unknown"
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    dirty = status.returncode != 0 or bool(status.stdout.strip())
+    return head.stdout.strip() + ("-dirty" if dirty else "")
 
 
 def make_agent(cfg: TrainConfig) -> Rainbow | PPO:
@@ -344,7 +347,7 @@ class Trainer:
                  "progress": asdict(self.prog) | {"window": list(self.prog.window)}}
         buf = io.BytesIO()
         torch.save(state, buf)
-        _atomic_bytes(path, buf.getvalue())
+        write_atomic(path, buf.getvalue())
 
     def _config_json(self) -> dict:
         d = asdict(self.cfg)
@@ -400,7 +403,7 @@ class Trainer:
             kept = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= episodes]
             text = io.StringIO()
             csv.writer(text).writerows(kept)
-            _atomic_bytes(path, text.getvalue().encode())
+            write_atomic(path, text.getvalue().encode())
 
     # -------------------------------------------------------------- finish
     def _finish(self) -> dict:
@@ -408,9 +411,9 @@ class Trainer:
         self._export(out / "final.onnx", {"episode": p.episodes, "success_rate": f"{p.success_rate:.4f}"})
         if p.best:
             src = out / "best" / p.best[0][2]
-            _atomic_bytes(out / "policy.onnx", src.read_bytes())
+            write_atomic(out / "policy.onnx", src.read_bytes())
         else:
-            _atomic_bytes(out / "policy.onnx", (out / "final.onnx").read_bytes())
+            write_atomic(out / "policy.onnx", (out / "final.onnx").read_bytes())
         summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "seed": cfg.seed, "episodes": p.episodes,
                    "steps": p.steps, "final_success_rate": p.success_rate, "episodes_to_95": p.episode_to_95,
                    "wall_to_95_s": p.wall_to_95_s, "wall_s": p.wall_s,
@@ -419,7 +422,7 @@ class Trainer:
                    "commit": self.commit}
         if cfg.verify:
             summary["verification"] = self._verify(out / "policy.onnx")
-        _atomic_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+        write_atomic(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
         return summary
 
     def _verify(self, model: Path) -> list[dict]:

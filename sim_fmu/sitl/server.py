@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -31,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.files import write_atomic
 from sim_fmu.scenario import Faults, Scenario, StartMode, load_scenario
 from sim_fmu.sitl.link import Link, mavlink
 from sim_fmu.sitl.params import PARAMS, SPECS, ParamError, ParamStore
@@ -104,12 +104,6 @@ def _start_pose(scenario: Scenario, seed: int) -> tuple[float, float, float]:
     rng = np.random.default_rng(seed)
     n, e = scenario.sample_free_point(rng, st.clearance_m)
     return n, e, float(rng.uniform(-math.pi, math.pi))
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 class Sitl:
@@ -569,7 +563,7 @@ class Sitl:
               f"unauthorised={st['unauthorised']} unsupported={st['unsupported']}"
               + (" (final)" if final else ""), flush=True)
         if self.cfg.status_file is not None:
-            _write_atomic(self.cfg.status_file, json.dumps(s, indent=1))
+            write_atomic(self.cfg.status_file, json.dumps(s, indent=1))
 
     def stop(self, *_args) -> None:
         self._stop = True

@@ -24,7 +24,7 @@ from training.nets import Arch
 from training.population import PopulationConfig
 from training.ppo import PPOConfig
 from training.rainbow import RainbowConfig
-from training.train import Algo, TrainConfig, train
+from training.train import Algo, TrainConfig, git_commit, train
 
 SMALL_RAINBOW = RainbowConfig(buffer=2000, learning_starts=200, batch=32)
 SMALL_PPO = PPOConfig(rollout=32, minibatch=64, epochs=2)
@@ -138,3 +138,20 @@ def test_short_rainbow_run_learns_and_ships_a_verified_policy(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert [v["property"] for v in summary["verification"]] == ["theta0", "theta1", "theta2"]
     assert (out / "report" / "report.md").exists() and len(list((out / "best").glob("*.onnx"))) == 5
+
+
+def test_git_commit_marks_uncommitted_changes_to_tracked_files(tmp_path):
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    assert git_commit(tmp_path) == "unknown"  # not a repository
+    git("init", "-q")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    git("add", "a.py")
+    git("commit", "-qm", "one")
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    (tmp_path / "notes.txt").write_text("untracked files do not count\n")
+    assert git_commit(tmp_path) == head
+    (tmp_path / "a.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == head + "-dirty"
