@@ -114,10 +114,10 @@ def _cmd_ship(args: argparse.Namespace) -> int:
     from training.ship import ShipConfig, ship
 
     cfg = ShipConfig([Path(r) for r in args.runs], args.name, Path(args.dest), args.eval_episodes,
-                     args.test_episodes, args.seed, args.run_by)
+                     args.test_episodes, args.seed, args.run_by, args.candidates, args.verify_timeout, args.workers)
     prov = ship(cfg)
     t = prov["test_scenario_targets_unshielded_env"]
-    print(f"shipped {prov['algorithm']} seed {prov['seed']} as {cfg.dest / cfg.name}.onnx: "
+    print(f"shipped {prov['model']} ({prov['algorithm']} seed {prov['seed']}) as {cfg.dest / cfg.name}.onnx: "
           f"{t['reached']}/{t['episodes']} test-scenario targets, {t['collisions']} collisions, "
           f"{t['timeouts']} time-outs")
     return 0
@@ -331,19 +331,26 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_cmd_train)
 
     sh = sub.add_parser("ship", help="choose the best of several training runs and install it as a shipped policy",
-                        description="Each run's policy.onnx flies the evaluation scenario's targets; the one that "
-                                    "reaches most (ties: higher training success) then sails the unseen test "
+                        description="Each run's best-k models (or its policy.onnx alone) fly the evaluation "
+                                    "scenario's targets; the one that reaches most (ties: higher training success) "
+                                    "is verified if it is not the run's verified policy.onnx, sails the unseen test "
                                     "scenario and is installed with its shield index, report and provenance.")
     sh.add_argument("runs", nargs="+", help="finished, verified `aquashield train` output folders")
-    from training.ship import NAMES
+    from training.ship import CANDIDATES, NAMES
 
     sh.add_argument("--name", required=True, choices=NAMES, help="which shipped policy to replace")
     sh.add_argument("--dest", default="policies", help="policy folder (default: policies)")
     sh.add_argument("--eval-episodes", type=_positive_int, default=36,
-                    help="evaluation-scenario episodes per run (default: 36)")
+                    help="evaluation-scenario episodes per candidate model (default: 36)")
     sh.add_argument("--test-episodes", type=_positive_int, default=48, help="test-scenario episodes (default: 48)")
     sh.add_argument("--seed", type=_non_negative_int, default=0, help="seed of both evaluations (default: 0)")
     sh.add_argument("--run-by", help="the command that trained the runs (a benchmark), for the provenance")
+    sh.add_argument("--candidates", choices=CANDIDATES, default="best-k",
+                    help="best-k: every model in each run's best/ and its policy.onnx compete (default); "
+                         "policy: each run's policy.onnx alone")
+    sh.add_argument("--verify-timeout", type=float, default=30.0,
+                    help="seconds per property when the chosen model still needs its shield index (default: 30)")
+    sh.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")
     sh.set_defaults(func=_cmd_ship)
 
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",

@@ -1,14 +1,18 @@
 """``aquashield ship``: makes one of several training runs the policy the product ships.
 
-Each candidate run (an ``aquashield train`` output folder with its ``policy.onnx``, shield
-index and verification report) flies the evaluation scenario's fixed targets through the
-runtime's policy code; the run that reaches the most is chosen (ties: the higher training
-success rate), as the paper selects a policy on hand-designed targets rather than on the
-training curve. The chosen policy then sails the unseen test scenario, and its model, index,
-report and a provenance file (the training command, commit, seed, budget, wall-clock, the
-selection and the test result) are written into the policy folder as ``NAME.onnx``,
-``NAME.shield``, ``NAME_report/`` and ``NAME.provenance.json``; every file is staged first
-and moved into place only when all of them are ready.
+The candidates are the best-k models of each run (an ``aquashield train`` output folder:
+its ``policy.onnx``, verified, with shield index and report, and the other models in
+``best/``, the ones with the highest training success rate, as the paper selects them), or
+with ``candidates="policy"`` each run's ``policy.onnx`` alone. Every candidate flies the
+evaluation scenario's fixed targets through the runtime's policy code; the one that reaches
+the most is chosen (ties: the higher training success rate), as the paper selects a policy
+on hand-designed targets rather than on the training curve. A chosen model other than the
+run's ``policy.onnx`` is verified now, as training verifies its policy. The chosen policy
+then sails the unseen test scenario, and its model, index, report and a provenance file (the
+training command, commit, seed, budget, wall-clock, the selection and the test result) are
+written into the policy folder as ``NAME.onnx``, ``NAME.shield``, ``NAME_report/`` and
+``NAME.provenance.json``; every file is staged first and moved into place only when all of
+them are ready.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 NAMES = ("discrete", "continuous")
+CANDIDATES = ("best-k", "policy")
+"""Which models of each run compete: its best-k models (``policy.onnx`` among them) or ``policy.onnx`` alone."""
 """Shipped policy names: a value-based run fills ``discrete``, a policy-gradient run ``continuous``."""
 
 
@@ -41,6 +47,10 @@ class ShipConfig:
     seed: int = 0
     run_by: str | None = None
     """The command that trained the runs (a benchmark), recorded beside each run's own."""
+    candidates: str = "best-k"
+    verify_timeout_s: float = 30.0
+    """Seconds per property when the chosen model is not the run's verified ``policy.onnx``."""
+    workers: int = 2
 
 
 def _candidate(run: Path, name: str) -> dict:
@@ -64,10 +74,26 @@ def _candidate(run: Path, name: str) -> dict:
     return summary
 
 
+def run_scenario(summary: dict) -> str:
+    """The scenario a run trained on (runs from before the summary recorded it trained on the default)."""
+    return summary.get("scenario", "training")
+
+
 def train_command(run: Path, summary: dict) -> str:
     """The ``aquashield train`` command that produced ``run`` (its settings that change the result)."""
+    scenario = run_scenario(summary)
     return (f"aquashield train --algo {summary['algo']} --arch {summary['arch']} --seed {summary['seed']} "
-            f"--episodes {summary['episodes']} --out {run}")
+            f"--episodes {summary['episodes']}" + ("" if scenario == "training" else f" --scenario {scenario}")
+            + f" --out {run}")
+
+
+def _models(run: Path, candidates: str) -> list[Path]:
+    """The run's competing models: ``policy.onnx`` first, then the best-k models that differ from it."""
+    policy = run / "policy.onnx"
+    if candidates == "policy":
+        return [policy]
+    same = policy.read_bytes()
+    return [policy, *(m for m in sorted((run / "best").glob("*.onnx")) if m.read_bytes() != same)]
 
 
 def ship(cfg: ShipConfig, log=print) -> dict:
@@ -79,20 +105,55 @@ def ship(cfg: ShipConfig, log=print) -> dict:
         raise ShipError(f"policy name {cfg.name!r} is not one of {', '.join(NAMES)}")
     if not cfg.runs:
         raise ShipError("no candidate runs given")
+    if cfg.candidates not in CANDIDATES:
+        raise ShipError(f"candidates {cfg.candidates!r} is not one of {', '.join(CANDIDATES)}")
+    if cfg.verify_timeout_s <= 0:
+        raise ShipError(f"verify timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     summaries = [_candidate(r, cfg.name) for r in cfg.runs]
     scored = []
     for run, summary in zip(cfg.runs, summaries, strict=True):
-        pol = Policy(run / "policy.onnx")
-        if pol.discrete != (cfg.name == "discrete"):
-            raise ShipError(f"{run / 'policy.onnx'} is not a {cfg.name} policy")
-        training_rate = float(pol.metadata.get("aquashield.success_rate", summary["final_success_rate"]))
-        ev = evaluate_policy(run / "policy.onnx", "evaluation", cfg.eval_episodes, cfg.seed)
-        log(f"{run}: {ev['reached']}/{cfg.eval_episodes} evaluation targets, training success {training_rate:.2f}")
-        scored.append((ev["reached"], training_rate, run, summary))
-    reached, training_rate, run, summary = max(scored, key=lambda s: (s[0], s[1]))
-    test = evaluate_policy(run / "policy.onnx", "test", cfg.test_episodes, cfg.seed)
-    log(f"chosen {run}: {test['reached']}/{cfg.test_episodes} test targets")
-    sha = hashlib.sha256((run / "policy.onnx").read_bytes()).hexdigest()
+        for model in _models(run, cfg.candidates):
+            pol = Policy(model)
+            if pol.discrete != (cfg.name == "discrete"):
+                raise ShipError(f"{model} is not a {cfg.name} policy")
+            training_rate = float(pol.metadata.get("aquashield.success_rate", summary["final_success_rate"]))
+            ev = evaluate_policy(model, "evaluation", cfg.eval_episodes, cfg.seed)
+            log(f"{model}: {ev['reached']}/{cfg.eval_episodes} evaluation targets, training success "
+                f"{training_rate:.2f}")
+            scored.append((ev["reached"], training_rate, model, run, summary))
+    chosen = max(scored, key=lambda s: (s[0], s[1]))
+    _, _, model, run, summary = chosen
+    test = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed)
+    log(f"chosen {model}: {test['reached']}/{cfg.test_episodes} test targets")
+    sha = hashlib.sha256(model.read_bytes()).hexdigest()
+    cfg.dest.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{cfg.name}.", dir=cfg.dest))
+    try:
+        if model == run / "policy.onnx":
+            index, report, verification = run / "policy.shield", run / "report", summary.get("verification", [])
+            verified_by = "aquashield train (the run's own verification)"
+        else:
+            from training.train import Algo, verify_policy
+
+            log(f"verifying {model} (it is not the run's verified policy.onnx)")
+            index, report = stage / "verified.shield", stage / "verified_report"
+            verification = verify_policy(model, Algo(summary["algo"]).value_based, run_scenario(summary),
+                                         cfg.verify_timeout_s, cfg.workers, index, report)
+            verified_by = (f"aquashield ship: training.train.verify_policy, {cfg.verify_timeout_s:g} s per property, "
+                           f"the state bounded over the {run_scenario(summary)!r} scenario's episode")
+        prov = _provenance(cfg, scored, chosen, test, sha, verification, verified_by)
+        _install(stage, model, index, report, cfg.dest, cfg.name, prov)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return prov
+
+
+def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict, sha: str, verification: list,
+                verified_by: str) -> dict:
+    """``scored`` and ``chosen``: (evaluation targets, training success, model, run, summary)."""
+    reached, training_rate, model, run, summary = chosen
+    which = "policy.onnx of the run" if model == run / "policy.onnx" else f"{model.relative_to(run)} of the run"
+    n_runs = len({s[3] for s in scored})
     prov = {
         "command": train_command(run, summary),
         **({"run_by": cfg.run_by} if cfg.run_by else {}),
@@ -104,10 +165,11 @@ def ship(cfg: ShipConfig, log=print) -> dict:
         "steps": summary["steps"],
         "wall_clock_s": round(summary["wall_s"], 1),
         "training_success_rate": training_rate,
-        "selected_as": (f"policy.onnx of the run (its best-k model with the highest training success rate); run "
-                        f"chosen among {len(cfg.runs)} by targets reached on the evaluation scenario"),
+        "model": str(model),
+        "selected_as": (f"{which} (one of its best-k models by training success rate), chosen among {len(scored)} "
+                        f"models of {n_runs} runs by targets reached on the evaluation scenario"),
         "selected_by": "aquashield ship " + " ".join(
-            [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest)]),
+            [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates]),
         "evaluation_scenario_targets": {
             "reached": reached, "episodes": cfg.eval_episodes,
             "candidates": {str(s[2]): s[0] for s in scored},
@@ -117,29 +179,25 @@ def ship(cfg: ShipConfig, log=print) -> dict:
             "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}): "
                     "AquaticNavEnv, the ONNX policy through runtime.policy.Policy")},
         "onnx_sha256": sha,
-        "verification": summary.get("verification", []),
+        "verification": verification,
+        "verified_by": verified_by,
     }
-    _install(run, cfg.dest, cfg.name, prov)
     return prov
 
 
-def _install(run: Path, dest: Path, name: str, prov: dict) -> None:
-    dest.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=dest))
-    try:
-        shutil.copyfile(run / "policy.onnx", stage / f"{name}.onnx")
-        shutil.copyfile(run / "policy.shield", stage / f"{name}.shield")
-        shutil.copytree(run / "report", stage / f"{name}_report")
-        (stage / f"{name}.provenance.json").write_text(json.dumps(prov, indent=1) + "\n")
-        for f in stage.rglob("*"):
-            if f.is_file():
-                with open(f, "rb") as fh:
-                    os.fsync(fh.fileno())
-        report = dest / f"{name}_report"
-        if report.exists():  # a folder cannot replace a full one: move the old one into the stage
-            os.replace(report, stage / "replaced_report")
-        os.replace(stage / f"{name}_report", report)
-        for suffix in (".onnx", ".shield", ".provenance.json"):
-            os.replace(stage / f"{name}{suffix}", dest / f"{name}{suffix}")
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+def _install(stage: Path, model: Path, index: Path, report: Path, dest: Path, name: str, prov: dict) -> None:
+    """Stages the files as ``NAME.*`` in ``stage`` (a folder in ``dest``), then moves them into place."""
+    shutil.copyfile(model, stage / f"{name}.onnx")
+    shutil.copyfile(index, stage / f"{name}.shield")
+    shutil.copytree(report, stage / f"{name}_report")
+    (stage / f"{name}.provenance.json").write_text(json.dumps(prov, indent=1) + "\n")
+    for f in stage.rglob("*"):
+        if f.is_file():
+            with open(f, "rb") as fh:
+                os.fsync(fh.fileno())
+    installed = dest / f"{name}_report"
+    if installed.exists():  # a folder cannot replace a full one: move the old one into the stage
+        os.replace(installed, stage / "replaced_report")
+    os.replace(stage / f"{name}_report", installed)
+    for suffix in (".onnx", ".shield", ".provenance.json"):
+        os.replace(stage / f"{name}{suffix}", dest / f"{name}{suffix}")

@@ -414,7 +414,8 @@ class Trainer:
             write_atomic(out / "policy.onnx", src.read_bytes())
         else:
             write_atomic(out / "policy.onnx", (out / "final.onnx").read_bytes())
-        summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "seed": cfg.seed, "episodes": p.episodes,
+        summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "seed": cfg.seed, "scenario": cfg.scenario,
+                   "episodes": p.episodes,
                    "steps": p.steps, "final_success_rate": p.success_rate, "episodes_to_95": p.episode_to_95,
                    "wall_to_95_s": p.wall_to_95_s, "wall_s": p.wall_s,
                    "population_share": p.population_s / p.wall_s if p.wall_s > 0 else 0.0,
@@ -426,19 +427,28 @@ class Trainer:
         return summary
 
     def _verify(self, model: Path) -> list[dict]:
-        from shield.verify import VerifyConfig, run_verify
+        return verify_policy(model, self.cfg.algo.value_based, self.cfg.scenario, self.cfg.verify_timeout_s,
+                             self.cfg.workers, self.out / "policy.shield", self.out / "report", self.cfg.backend,
+                             self.cfg.progress)
 
-        spec = PROPERTIES / ("paper_discrete.toml" if self.cfg.algo.value_based else "paper_continuous.toml")
-        from sim_fmu.nav import CONTROL_PERIOD_S
-        from sim_fmu.scenario import load_scenario
 
-        horizon = round(load_scenario(self.cfg.scenario).episode.time_limit_s / CONTROL_PERIOD_S)
-        vc = VerifyConfig(model, spec, self.cfg.verify_timeout_s, self.cfg.workers, index=self.out / "policy.shield",
-                          report=self.out / "report", state_horizon=horizon, backend=self.cfg.backend)
-        results, _, _ = run_verify(vc, progress=self.cfg.progress)
-        return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
-                 "violation_upper": r.violation_upper,
-                 "violation_estimate": None if r.estimate is None else r.estimate.value} for s, r in results]
+def verify_policy(model: Path, value_based: bool, scenario: str, timeout_s: float, workers: int, index: Path,
+                  report: Path, backend: Backend = LOCAL, progress: bool = False) -> list[dict]:
+    """Verifies a trained policy on the shipped properties of its action family (the LSTM
+    state bounded over the scenario's episode length) and writes its shield index and
+    report; returns one summary row per property."""
+    from shield.verify import VerifyConfig, run_verify
+    from sim_fmu.nav import CONTROL_PERIOD_S
+    from sim_fmu.scenario import load_scenario
+
+    spec = PROPERTIES / ("paper_discrete.toml" if value_based else "paper_continuous.toml")
+    horizon = round(load_scenario(scenario).episode.time_limit_s / CONTROL_PERIOD_S)
+    vc = VerifyConfig(model, spec, timeout_s, workers, index=index, report=report, state_horizon=horizon,
+                      backend=backend)
+    results, _, _ = run_verify(vc, progress=progress)
+    return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
+             "violation_upper": r.violation_upper,
+             "violation_estimate": None if r.estimate is None else r.estimate.value} for s, r in results]
 
 
 def train(cfg: TrainConfig) -> dict:

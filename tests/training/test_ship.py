@@ -21,10 +21,13 @@ from training.train import Algo, TrainConfig, train
 
 
 def _run(out: Path, algo: Algo, seed: int, verify: bool = True) -> Path:
-    train(TrainConfig(algo, out, Arch.MLP, seed=seed, episodes=8, num_envs=4, checkpoint_every=8, best_k=2,
-                      verify=verify, verify_timeout_s=1.0, workers=1, progress=False,
-                      rainbow=RainbowConfig(buffer=2000, learning_starts=200, batch=32),
-                      ppo=PPOConfig(rollout=32, minibatch=64, epochs=2)))
+    """A short run; extended once with --resume so that its best/ holds two models (a run
+    keeps best models from the point where its success window is full)."""
+    for episodes, resume in ((8, False), (16, True)):
+        train(TrainConfig(algo, out, Arch.MLP, seed=seed, episodes=episodes, resume=resume, num_envs=4,
+                          checkpoint_every=8, best_k=2, verify=verify, verify_timeout_s=1.0, workers=1,
+                          progress=False, rainbow=RainbowConfig(buffer=2000, learning_starts=200, batch=32),
+                          ppo=PPOConfig(rollout=32, minibatch=64, epochs=2)))
     return out
 
 
@@ -34,17 +37,24 @@ def runs(tmp_path_factory):
     return [_run(root / f"per_s{s}", Algo.PER, s) for s in (0, 1)], root
 
 
-def test_the_best_run_on_the_evaluation_targets_is_installed(runs):
+def _models(run: Path) -> list[Path]:
+    policy = (run / "policy.onnx").read_bytes()
+    return [run / "policy.onnx", *(m for m in sorted((run / "best").glob("*.onnx")) if m.read_bytes() != policy)]
+
+
+def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     candidates, root = runs
     dest = root / "policies"
-    prov = ship(ShipConfig(candidates, "discrete", dest, eval_episodes=4, test_episodes=4, run_by="pytest"),
-                log=lambda _m: None)
-    reached = {str(r): evaluate_policy(r / "policy.onnx", "evaluation", 4, 0)["reached"] for r in candidates}
+    prov = ship(ShipConfig(candidates, "discrete", dest, eval_episodes=4, test_episodes=4, run_by="pytest",
+                           verify_timeout_s=1.0, workers=1), log=lambda _m: None)
+    reached = {str(m): evaluate_policy(m, "evaluation", 4, 0)["reached"] for r in candidates for m in _models(r)}
+    assert len(reached) > len(candidates)  # the best-k models compete, not only each run's policy.onnx
     assert prov["evaluation_scenario_targets"]["candidates"] == reached
-    chosen = Path(prov["command"].split("--out ")[1])
-    assert reached[str(chosen)] == max(reached.values())
+    model = Path(prov["model"])
+    assert reached[str(model)] == max(reached.values())
+    assert prov["command"].endswith("--out " + str(model.parent if model.name == "policy.onnx" else model.parents[1]))
     onnx_bytes = (dest / "discrete.onnx").read_bytes()
-    assert onnx_bytes == (chosen / "policy.onnx").read_bytes()
+    assert onnx_bytes == model.read_bytes()
     sha = hashlib.sha256(onnx_bytes).hexdigest()
     assert prov["onnx_sha256"] == sha
     load_index(dest / "discrete.shield", sha)  # the index belongs to the installed model
@@ -54,11 +64,39 @@ def test_the_best_run_on_the_evaluation_targets_is_installed(runs):
     test = evaluate_policy(dest / "discrete.onnx", "test", 4, 0)
     assert prov["test_scenario_targets_unshielded_env"]["reached"] == test["reached"]
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]  # no staging left behind
-    other = next(r for r in candidates if r != chosen)
-    ship(ShipConfig([other], "discrete", dest, eval_episodes=4, test_episodes=4), log=lambda _m: None)
+    chosen_run = Path(prov["command"].split("--out ")[1])
+    other = next(r for r in candidates if r != chosen_run)
+    ship(ShipConfig([other], "discrete", dest, eval_episodes=4, test_episodes=4, candidates="policy"),
+         log=lambda _m: None)
     assert (dest / "discrete.onnx").read_bytes() == (other / "policy.onnx").read_bytes()
     assert (dest / "discrete_report" / "report.md").read_bytes() == (other / "report" / "report.md").read_bytes()
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]
+
+
+def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tmp_path):
+    """The selection is steered to a model in best/ (the real evaluation is tested above); the
+    real verifier must then make its index and report."""
+    import aquashield.evaluate
+
+    candidates, _ = runs
+    run = candidates[0]
+    target = _models(run)[1]
+    real = aquashield.evaluate.evaluate_policy
+
+    def steered(policy, scenario="test", episodes=48, seed=0):
+        out = real(policy, scenario, episodes, seed)
+        return {**out, "reached": episodes + 1} if Path(policy) == target else out
+
+    monkeypatch.setattr(aquashield.evaluate, "evaluate_policy", steered)
+    prov = ship(ShipConfig([run], "discrete", tmp_path, eval_episodes=2, test_episodes=2, verify_timeout_s=1.0,
+                           workers=1), log=lambda _m: None)
+    assert prov["model"] == str(target) and "aquashield ship" in prov["verified_by"]
+    sha = hashlib.sha256(target.read_bytes()).hexdigest()
+    assert (tmp_path / "discrete.onnx").read_bytes() == target.read_bytes()
+    load_index(tmp_path / "discrete.shield", sha)
+    trained = json.loads((run / "summary.json").read_text())["verification"]
+    assert {v["property"] for v in prov["verification"]} == {v["property"] for v in trained}
+    assert (tmp_path / "discrete_report" / "report.md").read_text() != (run / "report" / "report.md").read_text()
 
 
 def test_unusable_runs_are_refused_with_the_fix(runs, tmp_path):
