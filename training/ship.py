@@ -169,7 +169,8 @@ def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict,
         "selected_as": (f"{which} (one of its best-k models by training success rate), chosen among {len(scored)} "
                         f"models of {n_runs} runs by targets reached on the evaluation scenario"),
         "selected_by": "aquashield ship " + " ".join(
-            [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates]),
+            [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates,
+             "--verify-timeout", f"{cfg.verify_timeout_s:g}"]),
         "evaluation_scenario_targets": {
             "reached": reached, "episodes": cfg.eval_episodes,
             "candidates": {str(s[2]): s[0] for s in scored},
