@@ -44,7 +44,7 @@ class RainbowConfig:
     """Replay capacity (the paper's 50,000)."""
     batch: int = 64
     """Minibatch size per gradient step."""
-    lr: float = 5e-4
+    lr: float = 2.5e-4
     """Adam learning rate."""
     learning_starts: int = 1000
     """Transitions in the buffer before the first gradient step."""
