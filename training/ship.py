@@ -26,9 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 NAMES = ("discrete", "continuous")
+"""Shipped policy names: a value-based run fills ``discrete``, a policy-gradient run ``continuous``."""
 CANDIDATES = ("best-k", "policy")
 """Which models of each run compete: its best-k models (``policy.onnx`` among them) or ``policy.onnx`` alone."""
-"""Shipped policy names: a value-based run fills ``discrete``, a policy-gradient run ``continuous``."""
 
 
 class ShipError(ValueError):
