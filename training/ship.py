@@ -133,11 +133,12 @@ def ship(cfg: ShipConfig, log=print) -> dict:
             index, report, verification = run / "policy.shield", run / "report", summary.get("verification", [])
             verified_by = "aquashield train (the run's own verification)"
         else:
-            from training.train import Algo, verify_policy
+            from training.train import verify_policy
 
             log(f"verifying {model} (it is not the run's verified policy.onnx)")
             index, report = stage / "verified.shield", stage / "verified_report"
-            verification = verify_policy(model, Algo(summary["algo"]).value_based, run_scenario(summary),
+            # _candidate checked that every run's algorithm makes the policy family cfg.name names
+            verification = verify_policy(model, cfg.name == "discrete", run_scenario(summary),
                                          cfg.verify_timeout_s, cfg.workers, index, report)
             verified_by = (f"aquashield ship: training.train.verify_policy, {cfg.verify_timeout_s:g} s per property, "
                            f"the state bounded over the {run_scenario(summary)!r} scenario's episode")
