@@ -75,7 +75,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from training.nets import Arch
     from training.population import PopulationConfig
-    from training.train import Algo, TrainConfig, train
+    from training.train import Algo, TrainConfig, resume_settings, train
 
     cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(args.arch), args.seed, args.episodes, args.num_envs,
                       args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
@@ -84,6 +84,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
                       population=PopulationConfig(every=args.population_every, workers=args.workers))
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
+    if cfg.resume:
+        cfg, taken = resume_settings(cfg)
+        if taken:
+            print(f"--resume: the run keeps the settings it started with: {', '.join(taken)}", file=sys.stderr)
     s = train(cfg)
     rate = f"{100 * s['final_success_rate']:.1f} %"
     to95 = (f"{s['episodes_to_95']} episodes, {s['wall_to_95_s']:.0f} s" if s["episodes_to_95"] is not None

@@ -29,7 +29,7 @@ import os
 import subprocess
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from enum import Enum
 from pathlib import Path
 
@@ -449,6 +449,35 @@ def verify_policy(model: Path, value_based: bool, scenario: str, timeout_s: floa
     return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
              "violation_upper": r.violation_upper,
              "violation_estimate": None if r.estimate is None else r.estimate.value} for s, r in results]
+
+
+FIXED_ON_RESUME = {"rainbow": (), "ppo": (), "population": ("every", "workers")}
+"""Settings that a resumed run takes from its checkpoint (the agent's hyperparameters, which
+the command line does not set), except the fields named, which the command line does set."""
+
+
+def resume_settings(cfg: TrainConfig) -> tuple[TrainConfig, list[str]]:
+    """``cfg`` with the learner's and the population's settings of the checkpoint in
+    ``cfg.out``, so that ``--resume`` continues a run with the settings it started with
+    even where a default has changed since (a new default learning rate, say); also the
+    list of the settings taken ("rainbow.lr=0.0005 (default now 0.00025)"). A missing or
+    unreadable checkpoint returns ``cfg`` unchanged: :meth:`Trainer.run` says what is wrong
+    with it."""
+    try:
+        theirs = torch.load(cfg.out / "checkpoint.pt", weights_only=False)["config"]
+    except Exception:  # the trainer reports the damaged or missing file itself
+        return cfg, []
+    taken, changes = [], {}
+    for group, keep in FIXED_ON_RESUME.items():
+        mine, saved = getattr(cfg, group), theirs.get(group)
+        if not isinstance(saved, dict):
+            continue
+        known = {f.name for f in fields(mine)}
+        update = {k: v for k, v in saved.items() if k in known and k not in keep and getattr(mine, k) != v}
+        if update:
+            changes[group] = replace(mine, **update)
+            taken += [f"{group}.{k}={v!r} (default now {getattr(mine, k)!r})" for k, v in sorted(update.items())]
+    return replace(cfg, **changes), taken
 
 
 def train(cfg: TrainConfig) -> dict:

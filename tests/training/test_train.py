@@ -24,15 +24,16 @@ from training.nets import Arch
 from training.population import PopulationConfig
 from training.ppo import PPOConfig
 from training.rainbow import RainbowConfig
-from training.train import Algo, TrainConfig, git_commit, train
+from training.train import Algo, TrainConfig, git_commit, resume_settings, train
 
 SMALL_RAINBOW = RainbowConfig(buffer=2000, learning_starts=200, batch=32)
 SMALL_PPO = PPOConfig(rollout=32, minibatch=64, epochs=2)
 
 
 def _cfg(algo: Algo, out: Path, arch: Arch = Arch.MLP, episodes: int = 24, **kw) -> TrainConfig:
+    kw = {"rainbow": SMALL_RAINBOW, "ppo": SMALL_PPO} | kw
     return TrainConfig(algo, out, arch, seed=5, episodes=episodes, num_envs=4, checkpoint_every=8, best_k=2,
-                       verify=False, progress=False, rainbow=SMALL_RAINBOW, ppo=SMALL_PPO, **kw)
+                       verify=False, progress=False, **kw)
 
 
 def _rows(path: Path) -> list[list[str]]:
@@ -90,6 +91,27 @@ def test_a_used_folder_and_a_foreign_checkpoint_are_refused(tmp_path):
     (tmp_path / "run" / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(TrainError, match="damaged"):
         train(replace(_cfg(Algo.RAINBOW, tmp_path / "run", episodes=8), resume=True))
+
+
+def test_resume_keeps_the_agent_settings_the_run_started_with(tmp_path):
+    """A default that changed since the run started (here the learning rate) does not block
+    --resume: the run continues with its own settings and ends as the uninterrupted run."""
+    old = replace(SMALL_RAINBOW, lr=5e-4)
+    whole = train(_cfg(Algo.RAINBOW, tmp_path / "whole", episodes=16, rainbow=old))
+    train(_cfg(Algo.RAINBOW, tmp_path / "cut", episodes=8, rainbow=old))
+    now = replace(_cfg(Algo.RAINBOW, tmp_path / "cut", episodes=16), resume=True)
+    with pytest.raises(TrainError, match=r"other settings.*rainbow"):
+        train(now)
+    cfg, taken = resume_settings(now)
+    assert taken == [f"rainbow.lr=0.0005 (default now {SMALL_RAINBOW.lr!r})"]
+    assert cfg.rainbow == old and cfg.seed == now.seed
+    assert train(cfg)["steps"] == whole["steps"]
+    assert _rows(tmp_path / "whole" / "metrics.csv") == _rows(tmp_path / "cut" / "metrics.csv")
+    # What the command line sets is not taken over: a different seed is still refused.
+    with pytest.raises(TrainError, match="other settings"):
+        train(resume_settings(replace(now, seed=6, episodes=24))[0])
+    # Without a readable checkpoint nothing changes; the trainer says what is wrong.
+    assert resume_settings(replace(now, out=tmp_path / "none")) == (replace(now, out=tmp_path / "none"), [])
 
 
 @pytest.mark.parametrize("algo", [Algo.PER, Algo.GPPO])
