@@ -6,6 +6,16 @@ per finished episode down to 0.02 (the paper's schedule: the population's mutati
 already add parameter noise, so noisy nets are left out). The distributional (C51) head
 is not implemented; see the training notes in docs/training.md.
 
+With ``advantage_learning`` = alpha > 0 the target is the advantage-learning operator of
+Baird (1999) and Bellemare et al. ("Increasing the action gap", AAAI 2016):
+R + gamma^n Q'(s_n, a*) - alpha (max_b Q'(s, b) - Q'(s, a)), Q' the target network. It
+lowers the values of the actions that are not greedy and leaves the greedy policy's
+values alone, so the gap between the best action and the others grows from the O(dt)
+of a fine control step (Tallec et al., ICML 2019): at 10 Hz one 0.1 s step of a boat
+that needs seconds to turn changes little, and a plain Q-learner's action gaps drown in
+its approximation error. The greedy policy is unchanged by the operator (it is
+optimality-preserving); the exported ``q`` are these action-gap-widened values.
+
 Recurrent policies store the LSTM state before and after each transition in the replay
 ("stored state", as R2D2 calls it): the Q function is learned as a function of
 (observation, state), which is what the policy sees at run time. With ``history`` = 0
@@ -63,9 +73,17 @@ class RainbowConfig:
     beta_episodes: int = 2000
     """Episodes over which beta reaches 1."""
     grad_clip: float = 10.0
+    advantage_learning: float = 0.0
+    """alpha of the advantage-learning target (0: plain double Q-learning)."""
     history: int = 0
     """Recurrent policies: observations before each replayed transition that the learner
     re-runs the LSTM over with gradients (0: the stored state only)."""
+
+
+def action_gap(q_target: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """max_b Q'(s, b) - Q'(s, a) for each row (>= 0): what advantage learning subtracts,
+    scaled by alpha, from the target of a non-greedy action."""
+    return q_target.max(dim=1).values - q_target.gather(1, action[:, None])[:, 0]
 
 
 def double_q_target(reward: torch.Tensor, discount: torch.Tensor, q_next_online: torch.Tensor,
@@ -83,6 +101,8 @@ class Rainbow:
         self.target = QNet(arch)
         self.target.load_state_dict(self.q.state_dict())
         self.opt = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
+        if not 0.0 <= cfg.advantage_learning < 1.0:
+            raise ValueError(f"advantage_learning={cfg.advantage_learning} must lie in [0, 1) (0: plain Q-learning)")
         if cfg.history < 0:
             raise ValueError(f"history={cfg.history} must be 0 (stored state only) or a positive number of steps")
         self.history = cfg.history if arch is Arch.LSTM else 0
@@ -175,9 +195,10 @@ class Rainbow:
                 q_next_online = self.q(next_obs, next_state)[0]
             return double_q_target(reward, discount, q_next_online, self.target(next_obs, next_state)[0])
 
-    def _window_q(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _window_q(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """For windowed replay: online Q at each transition's first step (with gradients
-        through the window), online and target Q at its next observation (no gradients)."""
+        through the window), online and target Q at its next observation, and target Q at
+        its first step (no gradients)."""
         rb = self.replay
         obs = torch.as_tensor(rb.window_obs[idx]).transpose(0, 1)  # (W, B, obs)
         st = torch.as_tensor(rb.window_state[idx])
@@ -187,16 +208,19 @@ class Rainbow:
         first, last = torch.as_tensor(rb.window_first[idx]), torch.as_tensor(rb.window_last[idx])
         q_seq = self.q.head(self.q.body.sequence(obs, no_starts, state)[0])
         with torch.no_grad():
-            q_target = self.target.head(self.target.body.sequence(obs, no_starts, state)[0])[last, rows]
-        return q_seq[first, rows], q_seq[last, rows].detach(), q_target
+            q_target = self.target.head(self.target.body.sequence(obs, no_starts, state)[0])
+        return q_seq[first, rows], q_seq[last, rows].detach(), q_target[last, rows], q_target[first, rows]
 
     def update(self) -> float:
         c, rb = self.cfg, self.replay
         idx, w = rb.sample(c.batch, self.beta)
+        action = torch.as_tensor(rb.action[idx])
         if rb.window:
-            q_all, q_next_online, q_next_target = self._window_q(idx)
+            q_all, q_next_online, q_next_target, q_target_now = self._window_q(idx)
             target = double_q_target(torch.as_tensor(rb.reward[idx]), torch.as_tensor(rb.discount[idx]),
                                      q_next_online, q_next_target)
+            if c.advantage_learning:
+                target = target - c.advantage_learning * action_gap(q_target_now, action)
             return self._step(idx, w, q_all, target)
         obs = torch.as_tensor(rb.obs[idx])
         next_obs = torch.as_tensor(rb.next_obs[idx])
@@ -210,6 +234,9 @@ class Rainbow:
         q_all = both[:c.batch]
         target = self.td_targets(torch.as_tensor(rb.reward[idx]), torch.as_tensor(rb.discount[idx]), next_obs,
                                  next_state, both[c.batch:].detach())
+        if c.advantage_learning:
+            with torch.no_grad():
+                target = target - c.advantage_learning * action_gap(self.target(obs, state)[0], action)
         return self._step(idx, w, q_all, target)
 
     def _step(self, idx: np.ndarray, w: np.ndarray, q_all: torch.Tensor, target: torch.Tensor) -> float:

@@ -9,7 +9,7 @@ from torch import nn
 
 from training.nets import Arch
 from training.ppo import PPO, RunningNorm, clipped_surrogate, gae
-from training.rainbow import Rainbow, RainbowConfig
+from training.rainbow import Rainbow, RainbowConfig, action_gap
 
 
 class _FixedQ(nn.Module):
@@ -28,6 +28,41 @@ def test_double_q_target_picks_with_online_and_values_with_target():
     y = agent.td_targets(torch.tensor([1.0, 0.5]), torch.tensor([0.9**3, 0.0]), torch.zeros(2, 17), None)
     # row 0: online argmax is action 1 -> target value 2 (not the target's max 30); row 1 is terminal
     assert y.tolist() == pytest.approx([1.0 + 0.729 * 2.0, 0.5])
+
+
+def test_action_gap_is_the_distance_to_the_best_action():
+    q = torch.tensor([[1.0, 4.0, 2.0, 0, 0, 0, 0], [3.0, -1.0, 0.0, 0, 0, 0, 0]])
+    assert action_gap(q, torch.tensor([2, 0])).tolist() == [2.0, 0.0]  # row 1 took its best action
+
+
+@pytest.mark.parametrize("arch", [Arch.MLP, Arch.LSTM])
+def test_advantage_learning_lowers_the_target_by_alpha_times_the_gap(arch, monkeypatch):
+    """The update's target is the double-Q target minus alpha (max Q'(s) - Q'(s, a)), with
+    the target network at the transition's own state (hand-checked against the nets)."""
+    cfg = RainbowConfig(advantage_learning=0.5, learning_starts=10**9, batch=8, history=2 if arch is Arch.LSTM else 0)
+    agent = Rainbow(arch, 2, cfg)
+    _sail(agent, 12, {0: 5})
+    with torch.no_grad():  # make the target network differ from the online one
+        for p in agent.target.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    seen = {}
+    monkeypatch.setattr(agent.replay, "sample", lambda batch, beta: (np.arange(batch), np.ones(batch)))
+    monkeypatch.setattr(agent, "_step", lambda idx, w, q_all, target: seen.update(target=target) or 0.0)
+    agent.update()
+    plain = Rainbow(arch, 2, RainbowConfig(learning_starts=10**9, batch=8, history=cfg.history))
+    plain.q, plain.target, plain.replay = agent.q, agent.target, agent.replay
+    monkeypatch.setattr(plain, "_step", lambda idx, w, q_all, target: seen.update(plain=target) or 0.0)
+    plain.update()
+    rb, idx = agent.replay, np.arange(8)
+    with torch.no_grad():
+        # the recurrent Q' at the transition's step comes from the window, whose rebuilt
+        # state test_windowed_replay_rebuilds_the_state_the_policy_acted_with checks
+        q_now = agent._window_q(idx)[3] if arch is Arch.LSTM else agent.target(torch.as_tensor(rb.obs[idx]))[0]
+    gap = action_gap(q_now, torch.as_tensor(rb.action[idx]))
+    assert (gap > 0).any()
+    assert torch.allclose(seen["target"], seen["plain"] - 0.5 * gap, atol=1e-6)
+    with pytest.raises(ValueError, match=r"advantage_learning=1\.0"):
+        Rainbow(Arch.MLP, 1, RainbowConfig(advantage_learning=1.0))
 
 
 def test_epsilon_decays_per_episode_to_its_floor():
@@ -109,11 +144,12 @@ def test_windowed_replay_rebuilds_the_state_the_policy_acted_with():
     rb = agent.replay
     assert len(rb) > 0 and rb.window == 4 + 3 + 1
     for i in range(len(rb)):
-        q_first, q_next, q_target = agent._window_q(np.array([i]))
+        q_first, q_next, q_target, q_target_first = agent._window_q(np.array([i]))
         # the replayed prediction equals the Q the agent acted on (the network has not changed)
         matches = [k for k, q in acted.items() if np.allclose(q, q_first[0].detach().numpy(), atol=1e-6)]
         assert matches, f"replayed transition {i} matches no acted step"
         assert torch.allclose(q_next, q_target)  # target network is still a copy
+        assert torch.allclose(q_first.detach(), q_target_first)
         # the window holds at most 4 earlier steps and never reaches into a finished episode
         env, step = matches[0]
         first = int(rb.window_first[i])
