@@ -73,8 +73,9 @@ class RainbowConfig:
     beta_episodes: int = 2000
     """Episodes over which beta reaches 1."""
     grad_clip: float = 10.0
-    advantage_learning: float = 0.0
-    """alpha of the advantage-learning target (0: plain double Q-learning)."""
+    advantage_learning: float = 0.9
+    """alpha of the advantage-learning target (0: plain double Q-learning). 0.9 as Bellemare
+    et al.; on the feed-forward network it lifts Rainbow from 81 to 88 % (docs/training.md)."""
     history: int = 0
     """Recurrent policies: observations before each replayed transition that the learner
     re-runs the LSTM over with gradients (0: the stored state only)."""
