@@ -49,7 +49,7 @@ def test_advantage_learning_lowers_the_target_by_alpha_times_the_gap(arch, monke
     monkeypatch.setattr(agent.replay, "sample", lambda batch, beta: (np.arange(batch), np.ones(batch)))
     monkeypatch.setattr(agent, "_step", lambda idx, w, q_all, target: seen.update(target=target) or 0.0)
     agent.update()
-    plain = Rainbow(arch, 2, RainbowConfig(learning_starts=10**9, batch=8, history=cfg.history))
+    plain = Rainbow(arch, 2, RainbowConfig(advantage_learning=0.0, learning_starts=10**9, batch=8, history=cfg.history))
     plain.q, plain.target, plain.replay = agent.q, agent.target, agent.replay
     monkeypatch.setattr(plain, "_step", lambda idx, w, q_all, target: seen.update(plain=target) or 0.0)
     plain.update()
