@@ -4,7 +4,7 @@ Double Q-learning targets, a dueling head, n-step returns and proportional prior
 replay (buffer 50,000 as in the paper). Exploration is epsilon-greedy, decayed by 0.995
 per finished episode down to 0.02 (the paper's schedule: the population's mutations
 already add parameter noise, so noisy nets are left out). The distributional (C51) head
-is not implemented; see the training notes in docs/training.md.
+was measured with a prototype and brought no gain here, so it is left out (docs/training.md).
 
 With ``advantage_learning`` = alpha > 0 the target is the advantage-learning operator of
 Baird (1999) and Bellemare et al. ("Increasing the action gap", AAAI 2016):
