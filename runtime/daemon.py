@@ -355,7 +355,7 @@ class Daemon:
     def _health(self, t: float) -> str | None:
         c = self.cfg
         if t - self.t_heartbeat > c.heartbeat_timeout_s:
-            return "vehicle heartbeat lost"
+            return "no vehicle heartbeat yet" if self.t_heartbeat == -math.inf else "vehicle heartbeat lost"
         if t - self.t_gps > c.gps_max_age_s:
             return "GPS stale or invalid"
         if t - self.t_compass > c.compass_max_age_s:

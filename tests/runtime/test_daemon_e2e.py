@@ -240,7 +240,7 @@ def test_daemon_process_stops_cleanly_on_sigterm(tmp_path):
     out, err = p.communicate(timeout=20)
     assert p.returncode in (0, 1), err
     s = json.loads((logs / "summary.json").read_text())
-    assert s["failsafe_events"][0]["reason"] == "vehicle heartbeat lost" and s["control_cycles"] == 0
+    assert s["failsafe_events"][0]["reason"] == "no vehicle heartbeat yet" and s["control_cycles"] == 0
     assert "runtime: summary" in out
 
 
