@@ -212,7 +212,8 @@ class Daemon:
         self.guard = None
         if shield is not None:
             index = load_index(shield, self.policy.sha256)
-            self.guard = ShieldGuard(index, self.policy.discrete)
+            self.guard = ShieldGuard(index, self.policy.discrete,
+                                     motor_range=self.policy.motor_range or (-1.0, 1.0))
         key = load_signing_key(signing_key) if signing_key is not None else None
         self.log_dir = Path(log_dir) if log_dir is not None else None
         if self.log_dir is not None:

@@ -9,8 +9,9 @@ force*: the action must satisfy it.
   action with the highest Q value.
 * Continuous policies: the property's violation clauses are linear in the motor powers
   (``C y <= d``, every row of one clause holding = violated). A command inside a clause is
-  moved to the nearest command in [0, 1]^2 that breaks the clause by ``margin`` (one row
-  pushed past its bound); with several clauses, the nearest candidate that breaks all.
+  moved to the nearest command in the policy's motor range (``motor_range``: [-1, 1] or
+  [0, 1] per motor) that breaks the clause by ``margin`` (one row pushed past its
+  bound); with several clauses, the nearest candidate that breaks all.
 
 Where the index proves the region safe, nothing is checked: the policy cannot break the
 property there. An observation outside every property box is passed through.
@@ -36,10 +37,12 @@ class Verdict:
 
 
 class ShieldGuard:
-    def __init__(self, index: ShieldIndex, discrete: bool, margin: float = 1e-3):
+    def __init__(self, index: ShieldIndex, discrete: bool, margin: float = 1e-3,
+                 motor_range: tuple[float, float] = (-1.0, 1.0)):
         self.index = index
         self.discrete = discrete
         self.margin = margin
+        self.motor_range = motor_range
         self.interventions = 0
         self.checks = 0
         for t in index.trees:
@@ -102,7 +105,7 @@ class ShieldGuard:
                     gap = d + self.margin - r @ y
                     if gap > 0:
                         y = y + gap * r / (r @ r)
-                y = np.clip(y, 0.0, 1.0)
+                y = np.clip(y, *self.motor_range)
             if not self._violates(clauses, y):
                 dist = float(np.linalg.norm(y - motors))
                 if dist < best_d:

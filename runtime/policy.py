@@ -2,7 +2,8 @@
 
 Contract (docs/training.md): input ``obs`` float32 [N, 17]; recurrent policies also take
 ``h_in``/``c_in`` [N, 32] and return ``h_out``/``c_out``; the output is ``q`` [N, 7]
-(discrete: the action is the argmax) or ``motors`` [N, 2] (continuous, in [0, 1]).
+(discrete: the action is the argmax) or ``motors`` [N, 2] (continuous, in the motor range
+that ``aquashield.action`` declares: [-1, 1], or [0, 1] for forward-only policies).
 Metadata ``aquashield.*`` records the contracts and the scales of the observation.
 
 The session is created once with one intra-op and one inter-op thread (a 17-64-32-64
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,6 +83,9 @@ class Policy:
         except ValueError as e:
             raise PolicyError(f"{self.path}: unreadable aquashield metadata ({e})") from None
         self.motor_table = None
+        self.motor_range = None
+        if not self.discrete:
+            self.motor_range = _motor_range(action, self.path)
         if self.discrete:
             from sim_fmu.contract import DISCRETE_MOTOR_TABLE, check_motor_table
 
@@ -123,4 +128,15 @@ class Policy:
         if self.discrete:
             a = int(np.argmax(y))
             return Decision(a, self.motor_table[a].copy(), y.astype(np.float64))
-        return Decision(None, np.clip(y.astype(np.float64), 0.0, 1.0), None)
+        return Decision(None, np.clip(y.astype(np.float64), *self.motor_range), None)
+
+
+def _motor_range(action: dict, path: Path) -> tuple[float, float]:
+    """The (low, high) motor power a continuous policy declares in ``aquashield.action``;
+    [0, 1] when it declares none (the contract before astern thrust)."""
+    low, high = action.get("low", 0.0), action.get("high", 1.0)
+    ok = all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in (low, high))
+    if not ok or not -1.0 <= low < high <= 1.0:
+        raise PolicyError(f"{path}: metadata aquashield.action declares motor range low={low!r}, high={high!r}; "
+                          "it must satisfy -1 <= low < high <= 1 (export the policy again with `aquashield train`)")
+    return float(low), float(high)

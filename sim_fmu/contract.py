@@ -15,7 +15,9 @@ Observation (17 float32):
 
 Actions: discrete index 0..6 = Strong Right, Right, Weak Right, Straight, Weak Left,
 Left, Strong Left, mapped by :data:`DISCRETE_MOTOR_TABLE` to (left, right) motor power;
-continuous = (left, right) motor power in [0, 1] (forward only, as in the paper).
+continuous = (left, right) motor power in [-1, 1] (negative: astern). Each policy
+declares the range it commands in its ONNX metadata: [-1, 1] for this project's policies,
+[0, 1] for the paper's forward-only ones.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ class ActionMode(Enum):
     DISCRETE = "discrete"
     """Seven steering actions (value-based agents)."""
     CONTINUOUS = "continuous"
-    """Two motor powers in [0, 1] (policy-gradient agents)."""
+    """Two motor powers in [-1, 1] (policy-gradient agents)."""
 
 
 class Action(IntEnum):
@@ -131,8 +133,8 @@ def motor_powers(action: np.ndarray, mode: ActionMode, table: np.ndarray = DISCR
     a = a.astype(np.float64, copy=False).reshape(-1, 2)
     if not np.isfinite(a).all():
         raise ValueError(f"continuous action contains non-finite values: {a[~np.isfinite(a).all(1)]}; "
-                         "motor powers must be numbers in [0, 1]")
-    return np.clip(a, 0.0, 1.0)
+                         "motor powers must be numbers in [-1, 1]")
+    return np.clip(a, -1.0, 1.0)
 
 
 def check_motor_table(table) -> np.ndarray:

@@ -21,14 +21,14 @@ def observation_space() -> spaces.Box:
 def action_space(mode: ActionMode) -> spaces.Space:
     if mode is ActionMode.DISCRETE:
         return spaces.Discrete(7)
-    return spaces.Box(0.0, 1.0, (2,), np.float32)
+    return spaces.Box(-1.0, 1.0, (2,), np.float32)
 
 
 class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
     """Mapless navigation to random targets among obstacles, on the AquaDrone FMU.
 
     Observation: 17 float32 (see :mod:`sim_fmu.contract`). Actions: ``Discrete(7)``
-    steering commands or ``Box(0, 1, (2,))`` motor powers, chosen at construction; the
+    steering commands or ``Box(-1, 1, (2,))`` motor powers, chosen at construction; the
     steering commands map to motor powers through ``motor_table`` (default: the
     contract's ``DISCRETE_MOTOR_TABLE``; a policy built for another table carries it).
     Reward: ``scale * (d(t-1) - d(t))`` plus +1 on reaching the target and -1 on a

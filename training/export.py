@@ -7,7 +7,8 @@ The contract (what ``runtime/`` and ``shield/`` read):
 * recurrent policies: inputs ``h_in``, ``c_in`` float32 [N, 32] and outputs ``h_out``,
   ``c_out`` [N, 32] (one LSTM step; zeros start an episode);
 * output ``q`` float32 [N, 7] (value-based; the action is the argmax) or ``motors``
-  float32 [N, 2] (left and right motor power in [0, 1]); always the first output;
+  float32 [N, 2] (left and right motor power in the policy's motor range, [-1, 1] or
+  the paper's forward-only [0, 1], recorded in the metadata); always the first output;
 * metadata properties ``aquashield.*``: the observation and action contracts, the
   architecture, the algorithm, the seed, the training commit and the episode.
 
@@ -65,7 +66,8 @@ def policy_metadata(net: QNet | PolicyNet, algo: str, seed: int, commit: str, ex
         "aquashield.action": json.dumps(
             {"kind": "discrete", "output": "q", "rule": "argmax",
              "motor_table": DISCRETE_MOTOR_TABLE.tolist()} if discrete else
-            {"kind": "continuous", "output": "motors", "order": ["left", "right"], "low": 0.0, "high": 1.0}),
+            {"kind": "continuous", "output": "motors", "order": ["left", "right"], "low": net.motor_range[0],
+             "high": net.motor_range[1]}),
         "aquashield.architecture": net.body.arch.value,
         "aquashield.recurrent_state": json.dumps({"inputs": ["h_in", "c_in"], "outputs": ["h_out", "c_out"],
                                                   "size": LSTM_SIZE} if net.body.recurrent else None),
@@ -126,8 +128,12 @@ def export_policy(net: QNet | PolicyNet, path: str | Path, metadata: dict[str, s
         gemm("fc2_relu", _np(wq), _np(bq), "q")
         outputs = [helper.make_tensor_value_info("q", f, ["N", wq.shape[0]])]
     else:
+        low, high = net.motor_range
+        unit = "motors" if (low, high) == (0.0, 1.0) else "motors_unit"
         nodes.append(helper.make_node("Sigmoid", [gemm("fc2_relu", _np(net.mean.weight), _np(net.mean.bias),
-                                                       "motors_logit")], ["motors"]))
+                                                       "motors_logit")], [unit]))
+        if unit != "motors":  # low + (high - low) * sigmoid, as PolicyNet.head
+            gemm(unit, (high - low) * np.eye(2, dtype=np.float32), np.full(2, low, np.float32), "motors")
         outputs = [helper.make_tensor_value_info("motors", f, ["N", 2])]
     graph = helper.make_graph(nodes, "aquashield_policy", inputs, outputs + extra_outputs, inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="aquashield")

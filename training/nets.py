@@ -7,8 +7,9 @@
   verification).
 
 Heads: a dueling Q head for the 7 discrete actions (``QNet``) and a Gaussian policy head
-whose mean is ``sigmoid`` of the last layer, for the 2 motor powers in [0, 1]
-(``PolicyNet``); ``ValueNet`` is PPO's critic (same body, scalar head, never exported).
+whose mean is ``sigmoid`` of the last layer scaled to the motor range, [-1, 1] (astern
+allowed) or the paper's forward-only [0, 1] (``PolicyNet``); ``ValueNet`` is PPO's critic
+(same body, scalar head, never exported).
 
 Every network works on batches: ``obs`` (B, 17), state (B, 32) each, or sequences via
 :meth:`Body.sequence` (T, B, 17) with per-step episode-start masks.
@@ -124,18 +125,38 @@ class QNet(nn.Module):
         return w, b
 
 
-class PolicyNet(nn.Module):
-    """Gaussian policy over the two motor powers: mean sigmoid(W f + b), state-free log std."""
+MOTOR_RANGES = ((-1.0, 1.0), (0.0, 1.0))
+"""The motor ranges a policy may command: astern allowed, or forward only (the paper's)."""
 
-    def __init__(self, arch: Arch, log_std: float = -1.0):
+
+class PolicyNet(nn.Module):
+    """Gaussian policy over the two motor powers in ``motor_range`` (low, high): mean
+    low + (high - low) sigmoid(W f + b), standard deviation (high - low) exp(log_std) with
+    a learned, state-free log_std (so log_std is in units of the range)."""
+
+    def __init__(self, arch: Arch, log_std: float = -1.0, motor_range: tuple[float, float] = (-1.0, 1.0)):
         super().__init__()
+        if tuple(motor_range) not in MOTOR_RANGES:
+            raise ValueError(f"motor range {motor_range} is not one of {MOTOR_RANGES}")
+        self.motor_range = tuple(float(v) for v in motor_range)
         self.body = Body(arch)
         self.mean = nn.Linear(HIDDEN, 2)
         self.log_std = nn.Parameter(torch.full((2,), float(log_std)))
 
+    @property
+    def span(self) -> float:
+        return self.motor_range[1] - self.motor_range[0]
+
+    def head(self, features: torch.Tensor) -> torch.Tensor:
+        """Mean motor powers of body features (..., 64)."""
+        return self.motor_range[0] + self.span * torch.sigmoid(self.mean(features))
+
+    def std(self) -> torch.Tensor:
+        return self.span * torch.exp(self.log_std)
+
     def forward(self, obs: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State | None]:
         f, state = self.body(obs, state)
-        return torch.sigmoid(self.mean(f)), state
+        return self.head(f), state
 
 
 class ValueNet(nn.Module):

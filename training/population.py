@@ -153,7 +153,7 @@ def _evaluate_group(args) -> list[TourResult]:
                     acts.append(y[0].numpy() if mode is ActionMode.CONTINUOUS else int(y[0].argmax()))
             actions = np.asarray(acts) if mode is ActionMode.CONTINUOUS else np.asarray(acts, np.int64)
             if mode is ActionMode.CONTINUOUS:
-                actions = np.clip(actions, 0.0, 1.0)
+                actions = np.clip(actions, *nets[0].motor_range)
             nobs, rew, term, trunc, info = env.step(actions)
             for i in range(k):
                 if ignore[i] or episodes[i] >= tour:

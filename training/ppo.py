@@ -1,11 +1,20 @@
 """PPO with the clipped surrogate objective (Schulman et al., 2017) for the two motor powers.
 
-The policy is a Gaussian whose mean is ``sigmoid`` of the network's last layer (so the
-deterministic, exported action lies in [0, 1]) and whose log standard deviation is a
-learned vector; sampled actions are clipped to [0, 1] by the environment side and their
-log-probability is that of the unclipped sample. Advantages come from GAE(lambda); a
-truncated episode bootstraps from the value of its final observation. Observations are
-normalised by running statistics; the exported policy folds them into its first layer.
+The policy is a Gaussian whose mean is ``sigmoid`` of the network's last layer scaled to
+the motor range (so the deterministic, exported action lies in it: [-1, 1] with astern
+thrust, the paper's [0, 1] without) and whose log standard deviation is a learned vector;
+sampled actions are clipped to the range and their log-probability is that of the
+unclipped sample. Advantages come from GAE(lambda); a truncated episode bootstraps from
+the value of its final observation. Observations are normalised by running statistics;
+the exported policy folds them into its first layer.
+
+Exploration noise is correlated in time (``noise_correlation``): at 10 Hz a boat with
+momentum averages white noise away, and with astern thrust white noise mostly makes the
+boat shudder in place. An AR(1) sequence (each step's noise standard normal, as the
+log-probability assumes, but correlated with the last) holds a perturbation for about
+``1 / (1 - beta)`` steps, long enough to change where the boat goes, in the spirit of
+generalized state-dependent exploration (Raffin et al., CoRL 2021). The log-probability
+is the per-step Gaussian, as there.
 
 Rollouts are ``rollout`` steps of every environment. A recurrent policy is trained on
 whole per-environment sequences (minibatches of environments), run by ``nn.LSTM`` from
@@ -42,6 +51,22 @@ class PPOConfig:
     ent_coef: float = 0.0
     max_grad_norm: float = 0.5
     log_std_init: float = -1.0
+    """Initial log standard deviation, in units of the motor range (-1: 0.37 of it)."""
+    noise_correlation: float = 0.95
+    """Correlation beta of the exploration noise from one step to the next (AR(1):
+    e_t = beta e_(t-1) + sqrt(1 - beta^2) xi_t, each e_t standard normal; fresh at every
+    episode start); 0 is white noise."""
+    astern: bool = True
+    """Motor powers in [-1, 1] (astern thrust: the boat can brake and pivot); False is the
+    paper's forward-only [0, 1]."""
+
+    def __post_init__(self):
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise ValueError(f"noise_correlation={self.noise_correlation} must lie in [0, 1)")
+
+    @property
+    def motor_range(self) -> tuple[float, float]:
+        return (-1.0, 1.0) if self.astern else (0.0, 1.0)
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_value: np.ndarray, gamma: float,
@@ -94,7 +119,8 @@ class RunningNorm:
         return ((x - self.mean) / self.std).astype(np.float32)
 
 
-def _log_prob(mean: torch.Tensor, log_std: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """log N(a; mean, exp(log_std)^2) summed over the last axis."""
     var = torch.exp(2 * log_std)
     return (-0.5 * (a - mean) ** 2 / var - log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
 
@@ -103,7 +129,7 @@ class PPO:
     def __init__(self, arch: Arch, num_envs: int, cfg: PPOConfig = PPOConfig(), seed: int = 0):
         self.cfg, self.arch, self.num_envs = cfg, arch, num_envs
         torch.manual_seed(seed)
-        self.pi = PolicyNet(arch, cfg.log_std_init)
+        self.pi = PolicyNet(arch, cfg.log_std_init, cfg.motor_range)
         self.vf = ValueNet(Arch.MLP)
         self.opt = torch.optim.Adam([*self.pi.parameters(), *self.vf.parameters()], lr=cfg.lr)
         self.norm = RunningNorm(self.pi.body.fc1.in_features)
@@ -111,6 +137,8 @@ class PPO:
         self.episodes = 0
         self.updates = 0
         self.state = self.pi.body.initial_state(num_envs) if arch is Arch.LSTM else None
+        self._noise = np.zeros((num_envs, 2))
+        self._fresh_noise = np.ones(num_envs, bool)
         self._clear()
 
     @property
@@ -126,16 +154,22 @@ class PPO:
     def begin_episodes(self, envs: np.ndarray) -> None:
         self._starts_next = self._starts_next | envs
         self.state = zero_state_where(self.state, envs)
+        self._fresh_noise |= envs
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Sampled motor powers (N, 2), clipped to [0, 1]; advances the state."""
+        """Sampled motor powers (N, 2), clipped to the motor range; advances the state."""
         x = torch.as_tensor(self.norm(obs))
         mean, self.state = self.pi(x, self.state)
-        noise = torch.as_tensor(self.rng.standard_normal(mean.shape), dtype=torch.float32)
-        a = mean + torch.exp(self.pi.log_std) * noise
-        self._last = (x, a, _log_prob(mean, self.pi.log_std, a), self.vf(x)[0], np.asarray(obs, np.float64))
-        return np.clip(a.numpy(), 0.0, 1.0)
+        xi = self.rng.standard_normal(mean.shape)
+        beta = self.cfg.noise_correlation
+        if beta:
+            xi = np.where(self._fresh_noise[:, None], xi, beta * self._noise + np.sqrt(1.0 - beta * beta) * xi)
+        self._noise, self._fresh_noise = xi, np.zeros(self.num_envs, bool)
+        noise = torch.as_tensor(xi, dtype=torch.float32)
+        a = mean + self.pi.std() * noise
+        self._last = (x, a, self._log_prob(mean, a), self.vf(x)[0], np.asarray(obs, np.float64))
+        return np.clip(a.numpy(), *self.pi.motor_range)
 
     def observe(self, obs, actions, rewards, next_obs, terminated, truncated, ignore: np.ndarray) -> float | None:
         x, a, logp, v, raw = self._last
@@ -197,7 +231,7 @@ class PPO:
                     e = torch.as_tensor(perm[k:k + per])
                     s0 = (self._start_state[0][e], self._start_state[1][e])
                     feats, _ = self.pi.body.sequence(obs[:, e], starts[:, e], s0)
-                    mean = torch.sigmoid(self.pi.mean(feats))
+                    mean = self.pi.head(feats)
                     last = self._step(mean, obs[:, e], act[:, e], logp_old[:, e], adv_t[:, e], ret_t[:, e],
                                       valid[:, e])
         self.updates += 1
@@ -206,7 +240,7 @@ class PPO:
     def _step(self, mean, obs, act, logp_old, adv, ret, valid) -> float:
         c = self.cfg
         w = valid / valid.sum().clamp(min=1.0)
-        surrogate = clipped_surrogate(_log_prob(mean, self.pi.log_std, act), logp_old, adv, c.clip, w)
+        surrogate = clipped_surrogate(self._log_prob(mean, act), logp_old, adv, c.clip, w)
         v = self.vf(obs)[0]
         entropy = (self.pi.log_std + 0.5 * np.log(2 * np.pi * np.e)).sum()
         loss = surrogate + c.vf_coef * (w * (v - ret) ** 2).sum() - c.ent_coef * entropy
@@ -215,6 +249,9 @@ class PPO:
         torch.nn.utils.clip_grad_norm_([*self.pi.parameters(), *self.vf.parameters()], c.max_grad_norm)
         self.opt.step()
         return float(loss.detach())
+
+    def _log_prob(self, mean: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return gaussian_log_prob(mean, self.pi.log_std + np.log(self.pi.span), a)
 
     def policy_changed(self) -> None:
         self.opt = torch.optim.Adam([*self.pi.parameters(), *self.vf.parameters()], lr=self.cfg.lr)
@@ -227,7 +264,8 @@ class PPO:
         return {"pi": self.pi.state_dict(), "vf": self.vf.state_dict(), "opt": self.opt.state_dict(),
                 "norm": (self.norm.mean, self.norm.var, self.norm.count), "rng": self.rng.bit_generator.state,
                 "episodes": self.episodes, "updates": self.updates, "buf": self.buf,
-                "start_state": self._start_state, "starts_next": self._starts_next, "state": self.state}
+                "start_state": self._start_state, "starts_next": self._starts_next, "state": self.state,
+                "noise": (self._noise, self._fresh_noise)}
 
     def load_state_dict(self, d: dict) -> None:
         """Restores :meth:`state_dict`, the rollout in progress included."""
@@ -239,3 +277,4 @@ class PPO:
         self.episodes, self.updates = d["episodes"], d["updates"]
         self.buf, self._start_state, self._starts_next, self.state = (d["buf"], d["start_state"], d["starts_next"],
                                                                       d["state"])
+        self._noise, self._fresh_noise = d["noise"]

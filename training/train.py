@@ -273,7 +273,9 @@ class Trainer:
 
     # ---------------------------------------------------------- population
     def _policy_factory(self):
-        return functools.partial(QNet if self.cfg.algo.value_based else PolicyNet, self.cfg.arch)
+        if self.cfg.algo.value_based:
+            return functools.partial(QNet, self.cfg.arch)
+        return functools.partial(PolicyNet, self.cfg.arch, motor_range=self.cfg.ppo.motor_range)
 
     def _population(self, evaluator: Evaluator) -> None:
         cfg, p = self.cfg, self.prog

@@ -53,20 +53,22 @@ def test_proven_regions_are_not_in_force():
     assert g.in_force(obs, obs, obs) == []
 
 
-def test_continuous_guard_moves_to_the_nearest_allowed_command():
+@pytest.mark.parametrize("low", [-1.0, 0.0])
+def test_continuous_guard_moves_to_the_nearest_allowed_command(low):
     from shield.spec import load_spec
 
     specs = {s.name: s for s in load_spec(CONT, None, 2)}
     rng = np.random.default_rng(0)
-    grid = np.array(list(itertools.product(np.linspace(0, 1, 201), repeat=2)))
+    grid = np.array(list(itertools.product(np.linspace(low, 1, 201), repeat=2)))
     for name in ("theta0", "theta1", "theta2"):
         clauses = [{"C": c.C.tolist(), "d": c.d.tolist()} for c in specs[name].clauses]
-        g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [_tree(name, clauses)]), discrete=False)
+        g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [_tree(name, clauses)]), discrete=False,
+                        motor_range=(low, 1.0))
         ok = ~np.array([g._violates(clauses, y) for y in grid])
         for _ in range(20):
-            y = rng.uniform(0, 1, 2)
+            y = rng.uniform(low, 1, 2)
             out, v = g.check_continuous(y, g.index.trees)
-            assert not g._violates(clauses, out) and np.all((out >= 0) & (out <= 1))
+            assert not g._violates(clauses, out) and np.all((out >= low) & (out <= 1))
             if v.replaced:
                 best = np.min(np.linalg.norm(grid[ok] - y, axis=1))
                 assert np.linalg.norm(out - y) <= best + 0.01, (name, y, out)
@@ -103,6 +105,33 @@ def test_a_damaged_motor_table_in_the_metadata_is_refused(tmp_path):
     onnx.save(model, path)
     with pytest.raises(PolicyError, match=r"metadata aquashield.action: motor table .* powers in \[-1, 1\]"):
         Policy(path)
+
+
+def test_a_continuous_policy_flies_the_motor_range_its_metadata_declares(tmp_path):
+    import json
+
+    import onnx
+
+    path = write_reference_policy(tmp_path / "r.onnx", False)
+    assert Policy(path).motor_range == (0.0, 1.0)  # the reference controller is forward only
+    model = onnx.load(path)
+
+    def declare(**fields):
+        for prop in model.metadata_props:
+            if prop.key == "aquashield.action":
+                action = json.loads(prop.value)
+                action.update(fields)
+                for k in [k for k, v in fields.items() if v is None]:
+                    del action[k]
+                prop.value = json.dumps(action)
+        onnx.save(model, path)
+        return path
+
+    assert Policy(declare(low=-1.0)).motor_range == (-1.0, 1.0)
+    assert Policy(declare(low=None, high=None)).motor_range == (0.0, 1.0)  # undeclared: the old contract
+    for low, high in ((-2.0, 1.0), (0.5, 0.5), ("0", 1.0), (0.0, float("nan"))):
+        with pytest.raises(PolicyError, match=r"declares motor range low=.*-1 <= low < high <= 1"):
+            Policy(declare(low=low, high=high))
 
 
 def test_recurrent_policy_state_is_carried_and_reset(tmp_path):

@@ -48,6 +48,25 @@ def test_export_follows_the_contract_and_equals_torch(tmp_path, arch, cls):
     assert np.allclose(ir.evaluate(x), y, atol=1e-5)
 
 
+@pytest.mark.parametrize("motor_range", [(-1.0, 1.0), (0.0, 1.0)])
+def test_continuous_export_keeps_the_motor_range(tmp_path, motor_range):
+    torch.manual_seed(0)
+    net = PolicyNet(Arch.MLP, motor_range=motor_range)
+    with torch.no_grad():  # saturate the head, so that both ends of the range are reached
+        net.mean.weight.mul_(200.0)
+    path = export_policy(net, tmp_path / "p.onnx", policy_metadata(net, "ppo", 0, "x"))
+    assert check_export(net, path) < 1e-5
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    action = json.loads(meta["aquashield.action"])
+    assert (action["low"], action["high"]) == motor_range
+    obs = np.random.default_rng(1).uniform(0, 1, (2000, 17)).astype(np.float32)
+    y = ort.InferenceSession(str(path)).run(None, {"obs": obs})[0]
+    assert y.min() >= motor_range[0] and y.max() <= motor_range[1]
+    assert y.min() < motor_range[0] + 0.05 and y.max() > motor_range[1] - 0.05
+    ir = load_onnx(path)  # the verifier reads the scaled head too
+    assert np.allclose(ir.evaluate(obs[:50].astype(np.float64)), y[:50], atol=1e-5)
+
+
 def test_a_wrong_export_is_caught(tmp_path):
     net = QNet(Arch.MLP)
     path = export_policy(net, tmp_path / "p.onnx", policy_metadata(net, "a", 0, "x"))

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from training.nets import Arch
-from training.ppo import PPO, RunningNorm, clipped_surrogate, gae
+from training.ppo import PPO, PPOConfig, RunningNorm, clipped_surrogate, gae
 from training.rainbow import Rainbow, RainbowConfig, action_gap
 
 
@@ -112,6 +112,53 @@ def test_begin_episodes_zeroes_only_the_new_episodes_state(cls):
     agent.begin_episodes(np.array([False, True, False]))
     assert torch.equal(agent.state[0][0], h[0]) and torch.equal(agent.state[0][2], h[2])
     assert float(agent.state[0][1].abs().sum()) == 0.0 and float(agent.state[1][1].abs().sum()) == 0.0
+
+
+def _exploration_noise(agent: PPO, steps: int, restart_every: int = 0) -> np.ndarray:
+    """The standardised exploration noise (steps, envs, 2) of ``agent`` acting on one fixed
+    observation (a feed-forward policy's mean is then the same at every step); with
+    ``restart_every`` every environment begins an episode that often."""
+    obs = np.full((agent.num_envs, 17), 0.5, np.float32)
+    with torch.no_grad():
+        mean = agent.pi(torch.as_tensor(agent.norm(obs)))[0].numpy()
+        std = agent.pi.std().numpy()
+    out = []
+    for t in range(steps):
+        if restart_every and t % restart_every == 0:
+            agent.begin_episodes(np.ones(agent.num_envs, bool))
+        agent.act(obs)
+        out.append((agent._last[1].numpy() - mean) / std)
+    return np.asarray(out)
+
+
+def test_exploration_noise_is_ar1_with_unit_variance_and_fresh_at_episode_starts():
+    def lag1(e):
+        return np.mean([np.corrcoef(e[:-1, k, j], e[1:, k, j])[0, 1] for k in range(e.shape[1]) for j in range(2)])
+
+    for beta in (0.0, 0.9):
+        e = _exploration_noise(PPO(Arch.MLP, 8, PPOConfig(noise_correlation=beta), seed=0), 4000)
+        assert abs(e.std() - 1.0) < 0.05 and abs(e.mean()) < 0.1
+        assert abs(lag1(e) - beta) < 0.03, (beta, lag1(e))
+    # Restarting every step leaves nothing to correlate with: white noise.
+    e = _exploration_noise(PPO(Arch.MLP, 8, PPOConfig(noise_correlation=0.9), seed=0), 2000, restart_every=1)
+    assert abs(lag1(e)) < 0.03
+    with pytest.raises(ValueError, match=r"noise_correlation=1\.0 must lie in"):
+        PPOConfig(noise_correlation=1.0)
+
+
+@pytest.mark.parametrize("astern", [True, False])
+def test_ppo_samples_and_its_log_probability_live_in_the_motor_range(astern):
+    agent = PPO(Arch.MLP, 64, PPOConfig(astern=astern, log_std_init=0.0), seed=1)
+    low, high = (-1.0, 1.0) if astern else (0.0, 1.0)
+    obs = np.random.default_rng(0).random((64, 17)).astype(np.float32)
+    a = np.concatenate([agent.act(obs) for _ in range(20)])
+    assert a.min() == low and a.max() == high  # wide noise: clipped at both ends
+    assert (a < 0).any() == astern
+    x, raw, logp = agent._last[0], agent._last[1], agent._last[2]
+    mean = agent.pi(x)[0]
+    std = (high - low) * np.exp(0.0)
+    want = (-0.5 * ((raw - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)).sum(-1)
+    assert torch.allclose(logp, want.detach(), atol=1e-5)
 
 
 def _sail(agent: Rainbow, steps: int, ends: dict[int, int], seed: int = 0) -> dict[tuple[int, int], np.ndarray]:
