@@ -34,8 +34,9 @@ from training.nets import Arch, PolicyNet, ValueNet, zero_state_where
 
 @dataclass(frozen=True)
 class PPOConfig:
-    gamma: float = 0.99
-    """Discount per control step."""
+    gamma: float = 0.995
+    """Discount per control step (a 20 s horizon: with astern thrust and correlated noise
+    0.99 learned far slower, 57 against 83 % on seed 0)."""
     gae_lambda: float = 0.95
     rollout: int = 256
     """Steps per environment between updates."""
@@ -52,7 +53,7 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     log_std_init: float = -1.0
     """Initial log standard deviation, in units of the motor range (-1: 0.37 of it)."""
-    noise_correlation: float = 0.95
+    noise_correlation: float = 0.9
     """Correlation beta of the exploration noise from one step to the next (AR(1):
     e_t = beta e_(t-1) + sqrt(1 - beta^2) xi_t, each e_t standard normal; fresh at every
     episode start); 0 is white noise."""
