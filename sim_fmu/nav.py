@@ -93,14 +93,16 @@ class NavTask:
                      "last_success")
 
     def get_state(self) -> dict:
-        """Everything needed to continue exactly: the FMU's serialised state and the task's
+        """Everything needed to continue exactly: the FMU's serialised state, the motor
+        commands of the last step (a boat in its autoreset step keeps them) and the task's
         per-boat arrays. Take it between steps (no resets pending)."""
         snap = self.fmu.save_state()
         try:
             fmu = {"data": snap.data, "steps": snap.steps, "episode": list(snap.episode)}
         finally:
             self.fmu.free_state(snap)
-        return {"fmu": fmu, **{k: getattr(self, k).copy() for k in self._STATE_ARRAYS}}
+        arrays = {k: getattr(self, k).copy() for k in self._STATE_ARRAYS}
+        return {"fmu": fmu, "inputs": self.fmu.inputs.copy(), **arrays}
 
     def set_state(self, state: dict) -> None:
         """Restores :meth:`get_state` (same scenario, boat count and FMU build)."""
@@ -114,6 +116,8 @@ class NavTask:
             dst[...] = src  # in place: other arrays are views of these
         f = state["fmu"]
         self.fmu.restore_state(FmuSnapshot(None, int(f["steps"]), list(f["episode"]), f["data"]))
+        if "inputs" in state:  # checkpoints before it was saved resume with the inputs the reset left
+            self.fmu.inputs[...] = state["inputs"]
 
     # ------------------------------------------------------------------ resets
     def _start_pose(self, k: int, rng: np.random.Generator) -> tuple[float, float, float]:

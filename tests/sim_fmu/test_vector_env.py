@@ -76,3 +76,30 @@ def test_step_before_reset_is_refused():
             env.step(np.zeros(2, np.int64))
     finally:
         env.close()
+
+
+def test_a_snapshot_taken_in_an_autoreset_step_continues_exactly():
+    # Boat 0 reaches a target 3 m ahead and keeps its pose and speed into the next episode:
+    # in that autoreset step it sails on with its previous motor command, which the snapshot
+    # must carry (a fresh env's command buffer holds zeros).
+    sc = replace(load_scenario("training"), circles=(), boxes=(), start=Start(StartMode.FIXED, ((0.0, 0.0, 0.0),)),
+                 targets=Targets(TargetMode.SEQUENCE, ((3.0, 0.0), (3.0, 20.0))))
+    assert sc.episode.keep_pose_after_success
+    act = np.array([[0.8, 0.6], [0.3, 0.3]], np.float32)
+    a, b = AquaticNavVectorEnv(2, sc, ActionMode.CONTINUOUS), AquaticNavVectorEnv(2, sc, ActionMode.CONTINUOUS)
+    try:
+        a.reset(seed=0)
+        b.reset(seed=1)
+        for _ in range(100):
+            _, _, term, _, info = a.step(act)
+            if term[0]:
+                break
+        assert term[0] and info["is_success"][0]
+        b.set_state(a.get_state())
+        for _ in range(5):
+            oa, ra, *_ = a.step(-act)
+            ob, rb, *_ = b.step(-act)
+            assert np.array_equal(oa, ob) and np.array_equal(ra, rb)
+    finally:
+        a.close()
+        b.close()
