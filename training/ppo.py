@@ -37,7 +37,8 @@ class PPOConfig:
     gamma: float = 0.995
     """Discount per control step (a 20 s horizon: with astern thrust and correlated noise
     0.99 learned far slower, 57 against 83 % on seed 0)."""
-    gae_lambda: float = 0.95
+    gae_lambda: float = 0.9
+    """GAE's lambda (0.95 ended 2-16 points lower on each of seeds 0-2, last 100 episodes)."""
     rollout: int = 256
     """Steps per environment between updates."""
     epochs: int = 4
