@@ -83,9 +83,7 @@ class Policy:
         except ValueError as e:
             raise PolicyError(f"{self.path}: unreadable aquashield metadata ({e})") from None
         self.motor_table = None
-        self.motor_range = None
-        if not self.discrete:
-            self.motor_range = _motor_range(action, self.path)
+        self.motor_range = None if self.discrete else _motor_range(action, self.path)
         if self.discrete:
             from sim_fmu.contract import DISCRETE_MOTOR_TABLE, check_motor_table
 
