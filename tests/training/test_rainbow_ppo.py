@@ -161,6 +161,20 @@ def test_ppo_samples_and_its_log_probability_live_in_the_motor_range(astern):
     assert torch.allclose(logp, want.detach(), atol=1e-5)
 
 
+def test_ppo_keeps_its_optimizer_state_when_the_population_changes_the_policy():
+    agent = PPO(Arch.MLP, 4, PPOConfig(rollout=8, minibatch=16), seed=0)
+    rng = np.random.default_rng(0)
+    obs, none = rng.random((4, 17)).astype(np.float32), np.zeros(4, bool)
+    for _ in range(8):
+        a = agent.act(obs)
+        agent.observe(obs, a, rng.random(4), obs, none, none, none)
+    moments = {k: v["exp_avg"].clone() for k, v in agent.opt.state_dict()["state"].items()}
+    assert moments and all(m.abs().sum() > 0 for m in moments.values())
+    agent.policy_changed()
+    after = agent.opt.state_dict()["state"]
+    assert all(torch.equal(after[k]["exp_avg"], m) for k, m in moments.items())
+
+
 def _sail(agent: Rainbow, steps: int, ends: dict[int, int], seed: int = 0) -> dict[tuple[int, int], np.ndarray]:
     """Steps ``agent`` through random observations on its environments (episode of env e
     ends at step ``ends[e]``, gymnasium NEXT_STEP autoreset after it, as training runs them)
