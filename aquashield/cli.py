@@ -120,10 +120,30 @@ def _cmd_ship(args: argparse.Namespace) -> int:
     cfg = ShipConfig([Path(r) for r in args.runs], args.name, Path(args.dest), args.eval_episodes,
                      args.test_episodes, args.seed, args.run_by, args.candidates, args.verify_timeout, args.workers)
     prov = ship(cfg)
-    t = prov["test_scenario_targets_unshielded_env"]
+    t, s = prov["test_scenario_targets_unshielded_env"], prov["test_scenario_targets_shielded_env"]
     print(f"shipped {prov['model']} ({prov['algorithm']} seed {prov['seed']}) as {cfg.dest / cfg.name}.onnx: "
-          f"{t['reached']}/{t['episodes']} test-scenario targets, {t['collisions']} collisions, "
-          f"{t['timeouts']} time-outs")
+          f"{t['reached']}/{t['episodes']} test-scenario targets unshielded ({t['collisions']} collisions, "
+          f"{t['timeouts']} time-outs), {s['reached']} shielded ({s['collisions']} collisions, "
+          f"{s['interventions']} interventions; collisions it caused {s['shield_caused_collisions']}, prevented "
+          f"{s['shield_prevented_collisions']})")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from aquashield.evaluate import evaluate_policy
+
+    runs = [("unshielded", None)] + ([("shielded", args.shield)] if args.shield else [])
+    for label, shield in runs:
+        r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield)
+        line = (f"{label:>10}: {r['reached']}/{r['episodes']} targets ({100 * r['success_rate']:.1f} %), "
+                f"{r['collisions']} collisions, {r['timeouts']} time-outs")
+        if shield:
+            p = r["unshielded_paired"]
+            line += (f"; {r['interventions']} interventions in {r['decisions']} decisions, "
+                     f"{r['collisions_after_intervention']} collisions within 3 s of one; the same starts "
+                     f"unshielded: {p['reached']} targets, {p['collisions']} collisions; collisions the shield "
+                     f"caused {r['shield_caused_collisions']}, prevented {r['shield_prevented_collisions']}")
+        print(line, flush=True)
     return 0
 
 
@@ -346,7 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--dest", default="policies", help="policy folder (default: policies)")
     sh.add_argument("--eval-episodes", type=_positive_int, default=36,
                     help="evaluation-scenario episodes per candidate model (default: 36)")
-    sh.add_argument("--test-episodes", type=_positive_int, default=48, help="test-scenario episodes (default: 48)")
+    sh.add_argument("--test-episodes", type=_positive_int, default=300,
+                    help="test-scenario episodes, flown unshielded and shielded (default: 300)")
     sh.add_argument("--seed", type=_non_negative_int, default=0, help="seed of both evaluations (default: 0)")
     sh.add_argument("--run-by", help="the command that trained the runs (a benchmark), for the provenance")
     sh.add_argument("--candidates", choices=CANDIDATES, default="best-k",
@@ -356,6 +377,19 @@ def build_parser() -> argparse.ArgumentParser:
                     help="seconds per property when the chosen model still needs its shield index (default: 30)")
     sh.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")
     sh.set_defaults(func=_cmd_ship)
+
+    ev = sub.add_parser("evaluate", help="targets reached by an ONNX policy on a scenario, unshielded and shielded",
+                        description="The policy flies the scenario's environment through the runtime's Policy, as "
+                                    "the shipped policies' provenance measures it. With --shield a second mission "
+                                    "flies behind the runtime's shield guard, each of its episodes also flown "
+                                    "unshielded from the same snapshot, so that the collisions the shield caused and "
+                                    "prevented are counted pair by pair.")
+    ev.add_argument("--policy", required=True, help="policy ONNX file")
+    ev.add_argument("--shield", default=None, help="its shield index: also fly the episodes shielded")
+    ev.add_argument("--scenario", default="test", help="scenario name or TOML (default: test, the unseen one)")
+    ev.add_argument("--episodes", type=_positive_int, default=300, help="episodes (default: 300)")
+    ev.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes (default: 0)")
+    ev.set_defaults(func=_cmd_evaluate)
 
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",
                        description="Exit codes: 0 holds, 1 violated, 3 unknown, 2 error.")

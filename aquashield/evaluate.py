@@ -16,28 +16,98 @@ from pathlib import Path
 
 import numpy as np
 
+INTERVENTION_WINDOW_STEPS = 30
+"""A collision within this many control steps (3 s) of a shield intervention is counted
+as one that came soon after an intervention."""
 
-def evaluate_policy(policy: str | Path, scenario: str = "test", episodes: int = 48, seed: int = 0) -> dict:
+
+def evaluate_policy(policy: str | Path, scenario: str = "test", episodes: int = 48, seed: int = 0,
+                    shield: str | Path | None = None) -> dict:
+    """Targets reached, collisions and time-outs over ``episodes`` episodes.
+
+    With ``shield`` (the policy's index) every decision passes the runtime's
+    :class:`~runtime.guard.ShieldGuard` as the daemon applies it, on the observation the policy
+    sees (the simulator knows it exactly, so the uncertainty box is that point). Each episode
+    is then flown twice from the same snapshot of the simulation (boat, sea, target, sensor
+    noise generator): unshielded, and shielded; the mission goes on from where the shielded
+    run ended. The pairs say what the shield changed: ``shield_caused_collisions`` counts
+    episodes whose shielded run collided while the unshielded one did not,
+    ``shield_prevented_collisions`` the reverse, and ``unshielded_paired`` the unshielded
+    outcomes from the same starts."""
+    from runtime.guard import ShieldGuard
     from runtime.policy import Policy
+    from shield.index import load_index
     from sim_fmu.contract import ActionMode
     from sim_fmu.env import AquaticNavEnv
 
     pol = Policy(policy)
+    guard = None
+    if shield is not None:
+        guard = ShieldGuard(load_index(shield, pol.sha256), pol.discrete, motor_range=pol.motor_range or (-1.0, 1.0))
     env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
                         motor_table=pol.motor_table)
+    out: Counter = Counter()
+    paired: Counter = Counter()
     try:
         obs, _ = env.reset(seed=seed)
-        pol.reset()
-        out: Counter = Counter()
-        while sum(out.values()) < episodes:
-            d = pol.decide(obs)
-            obs, _r, term, trunc, info = env.step(d.action if pol.discrete else d.motors.astype(np.float32))
-            if term or trunc:
-                ok = bool(info.get("is_success"))
-                out["reached" if ok else ("collisions" if term else "timeouts")] += 1
-                pol.reset()
-                obs, _ = env.reset()  # after a success the boat keeps its pose and gets the next target
+        for _ in range(episodes):
+            if guard is not None:
+                snap = env.task.get_state()
+                free, _, _ = _episode(env, pol, None, obs, Counter())
+                paired[free] += 1
+                env.task.set_state(snap)
+            outcome, replaced, since = _episode(env, pol, guard, obs, out)
+            out[outcome] += 1
+            out["interventions"] += replaced
+            if guard is not None:
+                out["shield_caused_collisions"] += outcome == "collisions" != free
+                out["shield_prevented_collisions"] += free == "collisions" != outcome
+                if outcome == "collisions" and since is not None and since < INTERVENTION_WINDOW_STEPS:
+                    out["collisions_after_intervention"] += 1
+            obs, _ = env.reset()  # after a success the boat keeps its pose and gets the next target
     finally:
         env.close()
-    return {"episodes": episodes, "reached": out["reached"], "collisions": out["collisions"],
-            "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes}
+    result = {"episodes": episodes, "reached": out["reached"], "collisions": out["collisions"],
+              "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes, "steps": out["steps"]}
+    if guard is not None:
+        result |= {"interventions": out["interventions"], "decisions": guard.checks,
+                   "collisions_after_intervention": out["collisions_after_intervention"],
+                   "shield_caused_collisions": out["shield_caused_collisions"],
+                   "shield_prevented_collisions": out["shield_prevented_collisions"],
+                   "unshielded_paired": {k: paired[k] for k in ("reached", "collisions", "timeouts")}}
+    return result
+
+
+def _episode(env, pol, guard, obs: np.ndarray, out: Counter) -> tuple[str, int, int | None]:
+    """Flies one episode from ``obs``, counting its control steps in ``out["steps"]``:
+    (outcome, interventions, control steps from the last intervention to the end, or None)."""
+    pol.reset()  # the recurrent state starts afresh at every target
+    replaced_total, since = 0, None
+    while True:
+        action, replaced = _decide(pol, guard, obs)
+        replaced_total += replaced
+        since = 0 if replaced else (None if since is None else since + 1)
+        obs, _r, term, trunc, info = env.step(action)
+        out["steps"] += 1
+        if term or trunc:
+            outcome = "reached" if info.get("is_success") else "collisions" if term else "timeouts"
+            return outcome, replaced_total, since
+
+
+def _decide(pol, guard, obs: np.ndarray) -> tuple:
+    """(command, whether the guard replaced it) for ``obs``: the policy's, through the guard
+    when there is one."""
+    state = pol.state_vector() if guard is not None else None
+    d = pol.decide(obs)
+    if guard is None:
+        return (d.action if pol.discrete else d.motors.astype(np.float32)), False
+    x = np.concatenate([obs.astype(np.float64), state])
+    trees = guard.in_force(x, x, x)
+    guard.checks += 1
+    if pol.discrete:
+        action, verdict = guard.check_discrete(d.q, d.action, trees)
+    else:
+        action, verdict = guard.check_continuous(d.motors, trees)
+        action = np.asarray(action, np.float32)
+    guard.interventions += verdict.replaced
+    return action, verdict.replaced

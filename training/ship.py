@@ -43,7 +43,9 @@ class ShipConfig:
     dest: Path = Path("policies")
     eval_episodes: int = 36
     """Episodes on the evaluation scenario per candidate (3 tours of its 12 targets)."""
-    test_episodes: int = 48
+    test_episodes: int = 300
+    """Episodes on the unseen test scenario, flown unshielded and then shielded (48 gave a
+    standard error near 5 points on a success rate near 85 %)."""
     seed: int = 0
     run_by: str | None = None
     """The command that trained the runs (a benchmark), recorded beside each run's own."""
@@ -123,8 +125,7 @@ def ship(cfg: ShipConfig, log=print) -> dict:
             scored.append((ev["reached"], training_rate, model, run, summary))
     chosen = max(scored, key=lambda s: (s[0], s[1]))
     _, _, model, run, summary = chosen
-    test = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed)
-    log(f"chosen {model}: {test['reached']}/{cfg.test_episodes} test targets")
+    log(f"chosen {model}")
     sha = hashlib.sha256(model.read_bytes()).hexdigest()
     cfg.dest.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{cfg.name}.", dir=cfg.dest))
@@ -142,15 +143,19 @@ def ship(cfg: ShipConfig, log=print) -> dict:
                                          cfg.verify_timeout_s, cfg.workers, index, report)
             verified_by = (f"aquashield ship: training.train.verify_policy, {cfg.verify_timeout_s:g} s per property, "
                            f"the state bounded over the {run_scenario(summary)!r} scenario's episode")
-        prov = _provenance(cfg, scored, chosen, test, sha, verification, verified_by)
+        test = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed)
+        shielded = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed, shield=index)
+        log(f"test scenario: {test['reached']}/{cfg.test_episodes} targets unshielded, {shielded['reached']} shielded "
+            f"({shielded['interventions']} interventions)")
+        prov = _provenance(cfg, scored, chosen, test, shielded, sha, verification, verified_by)
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return prov
 
 
-def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict, sha: str, verification: list,
-                verified_by: str) -> dict:
+def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict, shielded: dict, sha: str,
+                verification: list, verified_by: str) -> dict:
     """``scored`` and ``chosen``: (evaluation targets, training success, model, run, summary)."""
     reached, training_rate, model, run, summary = chosen
     which = "policy.onnx of the run" if model == run / "policy.onnx" else f"{model.relative_to(run)} of the run"
@@ -177,9 +182,15 @@ def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict,
             "candidates": {str(s[2]): s[0] for s in scored},
             "how": f"aquashield.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, seed={cfg.seed})"},
         "test_scenario_targets_unshielded_env": {
-            **{k: test[k] for k in ("reached", "episodes", "collisions", "timeouts", "success_rate")},
+            **{k: v for k, v in test.items() if k != "steps"},
             "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}): "
                     "AquaticNavEnv, the ONNX policy through runtime.policy.Policy")},
+        "test_scenario_targets_shielded_env": {
+            **{k: v for k, v in shielded.items() if k != "steps"},
+            "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}, "
+                    "shield=index): every decision through runtime.guard.ShieldGuard; each episode also flown "
+                    "unshielded from the same snapshot (unshielded_paired, shield_caused_collisions, "
+                    "shield_prevented_collisions)")},
         "onnx_sha256": sha,
         "verification": verification,
         "verified_by": verified_by,

@@ -22,7 +22,8 @@ def test_index_and_provenance_match_the_model(name):
     assert {t.property for t in index.trees} == {"theta0", "theta1", "theta2"}
     prov = json.loads((POLICIES / f"{name}.provenance.json").read_text())
     assert prov["onnx_sha256"] == sha
-    for key in ("command", "commit", "seed", "episodes", "wall_clock_s", "test_scenario_targets_unshielded_env"):
+    for key in ("command", "commit", "seed", "episodes", "wall_clock_s", "test_scenario_targets_unshielded_env",
+                "test_scenario_targets_shielded_env"):
         assert key in prov, key
     assert prov["algorithm"] == {"discrete": "per", "continuous": "peppo"}[name]
     assert (POLICIES / f"{name}_report" / "report.md").exists()
@@ -30,9 +31,13 @@ def test_index_and_provenance_match_the_model(name):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["discrete", "continuous"])
-def test_shipped_policy_still_reaches_its_recorded_success_rate(name):
+@pytest.mark.parametrize("shielded", [False, True], ids=["unshielded", "shielded"])
+def test_shipped_policy_still_reaches_its_recorded_success_rate(name, shielded):
     from aquashield.evaluate import evaluate_policy
 
-    prov = json.loads((POLICIES / f"{name}.provenance.json").read_text())["test_scenario_targets_unshielded_env"]
-    r = evaluate_policy(POLICIES / f"{name}.onnx", "test", prov["episodes"], 0)
-    assert abs(r["reached"] - prov["reached"]) <= 3, (r, prov)
+    key = "test_scenario_targets_shielded_env" if shielded else "test_scenario_targets_unshielded_env"
+    prov = json.loads((POLICIES / f"{name}.provenance.json").read_text())[key]
+    r = evaluate_policy(POLICIES / f"{name}.onnx", "test", prov["episodes"], 0,
+                        shield=POLICIES / f"{name}.shield" if shielded else None)
+    # identical on the machine that shipped it; another libm may fork a trajectory
+    assert abs(r["reached"] - prov["reached"]) <= max(3, prov["episodes"] // 30), (r, prov)

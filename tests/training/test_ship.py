@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from unittest.mock import ANY
 
 import pytest
 
@@ -63,6 +64,9 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     assert on_disk == prov and prov["run_by"] == "pytest" and prov["algorithm"] == "per"
     test = evaluate_policy(dest / "discrete.onnx", "test", 4, 0)
     assert prov["test_scenario_targets_unshielded_env"]["reached"] == test["reached"]
+    shielded = evaluate_policy(dest / "discrete.onnx", "test", 4, 0, shield=dest / "discrete.shield")
+    shielded.pop("steps")
+    assert prov["test_scenario_targets_shielded_env"] == {**shielded, "how": ANY}
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]  # no staging left behind
     chosen_run = Path(prov["command"].split("--out ")[1])
     other = next(r for r in candidates if r != chosen_run)
@@ -83,8 +87,8 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
     target = _models(run)[1]
     real = aquashield.evaluate.evaluate_policy
 
-    def steered(policy, scenario="test", episodes=48, seed=0):
-        out = real(policy, scenario, episodes, seed)
+    def steered(policy, scenario="test", episodes=48, seed=0, shield=None):
+        out = real(policy, scenario, episodes, seed, shield=shield)
         return {**out, "reached": episodes + 1} if Path(policy) == target else out
 
     monkeypatch.setattr(aquashield.evaluate, "evaluate_policy", steered)

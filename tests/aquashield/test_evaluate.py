@@ -1,0 +1,71 @@
+"""``aquashield.evaluate``: the shipped-policy measurement, unshielded and behind the guard."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from aquashield.cli import main
+from aquashield.evaluate import evaluate_policy
+from runtime.guard import ShieldGuard
+
+POLICIES = Path(__file__).resolve().parents[2] / "policies"
+
+
+def test_a_shielded_evaluation_flies_the_guard_s_command_and_counts_it(monkeypatch):
+    """The guard's replacement is what the boat sails: with a guard that forces Straight on
+    every decision, the shielded run is the run of a policy that always goes straight."""
+    seen = []
+
+    def straight(self, q, action, trees):
+        seen.append(action)
+        v = type("V", (), {"replaced": action != 3, "in_force": [], "reason": ""})()
+        return 3, v
+
+    free = evaluate_policy(POLICIES / "discrete.onnx", "test", 3, 0)
+    assert "interventions" not in free
+    monkeypatch.setattr(ShieldGuard, "check_discrete", straight)
+    forced = evaluate_policy(POLICIES / "discrete.onnx", "test", 3, 0, shield=POLICIES / "discrete.shield")
+    assert forced["decisions"] == len(seen) and forced["interventions"] == sum(a != 3 for a in seen) > 0
+    assert forced["reached"] + forced["collisions"] + forced["timeouts"] == 3
+    # a boat that only goes straight reaches far fewer targets than the policy does
+    assert forced["reached"] < free["reached"]
+
+
+def test_a_guard_that_never_intervenes_changes_nothing(monkeypatch):
+    """Each shielded episode is flown from a restored snapshot of its unshielded twin: with a
+    guard that passes every action, both runs and the plain evaluation are the same."""
+    monkeypatch.setattr(ShieldGuard, "check_discrete",
+                        lambda self, q, action, trees: (action, type("V", (), {"replaced": False})()))
+    free = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0)
+    shielded = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0, shield=POLICIES / "discrete.shield")
+    counts = {k: free[k] for k in ("reached", "collisions", "timeouts")}
+    assert {k: shielded[k] for k in counts} == counts == shielded["unshielded_paired"]
+    assert shielded["steps"] == shielded["decisions"] == free["steps"]  # the same trajectories, step for step
+    assert shielded["interventions"] == shielded["shield_caused_collisions"] == 0
+    assert shielded["shield_prevented_collisions"] == 0
+
+
+def test_the_real_guard_intervenes_on_the_test_scenario():
+    r = evaluate_policy(POLICIES / "discrete.onnx", "test", 8, 0, shield=POLICIES / "discrete.shield")
+    assert r["interventions"] > 0 and r["decisions"] > r["episodes"]
+    assert 0 <= r["collisions_after_intervention"] <= r["collisions"]
+    assert sum(r["unshielded_paired"].values()) == r["episodes"]
+    assert r["shield_caused_collisions"] <= r["collisions"]
+    assert r["shield_prevented_collisions"] <= r["unshielded_paired"]["collisions"]
+
+
+def test_an_index_of_another_model_is_refused():
+    with pytest.raises(ValueError, match="built for the model with SHA-256"):
+        evaluate_policy(POLICIES / "discrete.onnx", "test", 1, 0, shield=POLICIES / "continuous.shield")
+
+
+def test_the_cli_prints_both_runs(capsys):
+    assert main(["evaluate", "--policy", str(POLICIES / "continuous.onnx"), "--shield",
+                 str(POLICIES / "continuous.shield"), "--episodes", "2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].strip().startswith("unshielded: ") and out[1].strip().startswith("shielded: ")
+    assert "interventions in" in out[1]
+    assert main(["evaluate", "--policy", str(POLICIES / "missing.onnx")]) == 2
+    assert "missing.onnx" in capsys.readouterr().err
