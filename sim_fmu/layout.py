@@ -112,6 +112,12 @@ GLOBAL_REALS: list[Variable] = [
     _p("current.speed", "CURRENT_SPEED", 0.0, "m/s", 0.0, None, "Uniform surface current speed"),
     _p("current.direction", "CURRENT_DIR", 0.0, "rad", None, None,
        "Direction the current flows toward, clockwise from North"),
+    _p("current.speedSpread", "CURRENT_SPEED_SPREAD", 0.0, "m/s", 0.0, None,
+       "At each boat reset its current speed is drawn uniformly within this much of current.speed "
+       "(not below 0); 0 = every boat has current.speed"),
+    _p("current.directionSpread", "CURRENT_DIR_SPREAD", 0.0, "rad", 0.0, math.pi,
+       "At each boat reset its current direction is drawn uniformly within this much of "
+       "current.direction; 0 = every boat has current.direction"),
     _p("hull.payload", "HULL_PAYLOAD", 25.0, "kg", 0.0, 100.0,
        "Payload mass carried on deck (Otter USV reference: 25 kg)"),
     _p("solver.step", "SOLVER_STEP", 0.05, "s", 0.0, None,

@@ -154,6 +154,11 @@ class Current:
     """Uniform current speed."""
     direction_deg: float = 0.0
     """Direction the current flows toward, clockwise from North."""
+    speed_spread_mps: float = 0.0
+    """At every boat reset the speed is drawn uniformly in ``speed_mps`` +- this (not below 0)."""
+    direction_spread_deg: float = 0.0
+    """At every boat reset the direction is drawn uniformly in ``direction_deg`` +- this
+    (180: any direction)."""
 
 
 @dataclass(frozen=True)
@@ -253,6 +258,8 @@ class Scenario:
             "waves.directionDrift": math.radians(s.direction_drift_deg),
             "waves.driftTime": s.drift_time_s, "waves.components": s.components,
             "current.speed": c.speed_mps, "current.direction": math.radians(c.direction_deg),
+            "current.speedSpread": c.speed_spread_mps,
+            "current.directionSpread": math.radians(c.direction_spread_deg),
             "solver.step": self.solver_step_s,
             "nCircles": len(self.circles), "nBoxes": len(self.boxes),
         }
@@ -404,6 +411,12 @@ def _validate(s: Scenario, where: str) -> None:
         raise ScenarioError(f"{where}: at most {MAX_CIRCLES} circles and {MAX_BOXES} boxes are supported")
     if not 1 <= s.sea.components <= MAX_WAVE_COMPONENTS:
         raise ScenarioError(f"{where}: sea.components = {s.sea.components} must be in [1, {MAX_WAVE_COMPONENTS}]")
+    if s.current.speed_mps < 0 or s.current.speed_spread_mps < 0:
+        raise ScenarioError(f"{where}: current.speed_mps = {s.current.speed_mps} and current.speed_spread_mps = "
+                            f"{s.current.speed_spread_mps} must not be negative")
+    if not 0 <= s.current.direction_spread_deg <= 180:
+        raise ScenarioError(f"{where}: current.direction_spread_deg = {s.current.direction_spread_deg} must lie in "
+                            "[0, 180] (180: any direction)")
     if not s.sea.hs_min_m <= s.sea.hs_m <= s.sea.hs_max_m:
         raise ScenarioError(f"{where}: sea.hs_m = {s.sea.hs_m} must lie in [sea.hs_min_m, sea.hs_max_m] = "
                             f"[{s.sea.hs_min_m}, {s.sea.hs_max_m}]")

@@ -291,8 +291,6 @@ int aq_initialize(AqModel *m, AqMessage *msg) {
         }
     }
     derive_hull(&m->hull, RP(m, R_HULL_PAYLOAD));
-    m->vc_n = RP(m, R_CURRENT_SPEED) * cos(RP(m, R_CURRENT_DIR));
-    m->vc_e = RP(m, R_CURRENT_SPEED) * sin(RP(m, R_CURRENT_DIR));
     m->ref_n = 0.5 * (nmin + nmax);
     m->ref_e = 0.5 * (emin + emax);
     for (int i = 0; i < AQ_N_RAYS; ++i) {
@@ -704,7 +702,7 @@ static void write_outputs(AqModel *m, int k, double t_loc) {
     const AqHull *h = &m->hull;
     const double psi = b->x[X_PSI], cp = cos(psi), sp = sin(psi);
     /* Velocity over ground in the body frame: nu = nu_r + R(psi)^T v_c. */
-    const double vcn = m->vc_n, vce = m->vc_e;
+    const double vcn = b->vc_n, vce = b->vc_e;
     BR(m, k, B_NORTH) = b->x[X_N];
     BR(m, k, B_EAST) = b->x[X_E];
     BR(m, k, B_HEADING) = psi;
@@ -742,6 +740,23 @@ static void write_outputs(AqModel *m, int k, double t_loc) {
 
 /* ------------------------------------------------------------------ stepping */
 
+/* The boat's current for its next episode: current.speed / direction, or with a spread a
+ * uniform draw around them from a generator of its own (the sea's and the sensors' sequences
+ * stay those of a scenario without the spread). */
+static void reset_current(const AqModel *m, AqBoat *b, uint64_t seed) {
+    double speed = RP(m, R_CURRENT_SPEED), dir = RP(m, R_CURRENT_DIR);
+    const double ds = RP(m, R_CURRENT_SPEED_SPREAD), dd = RP(m, R_CURRENT_DIR_SPREAD);
+    if (ds > 0.0 || dd > 0.0) {
+        AqRng r;
+        rng_seed(&r, seed ^ 0xC0224E47C0224E47ULL);
+        speed += ds * (2.0 * rng_uniform(&r) - 1.0);
+        if (speed < 0.0) speed = 0.0;
+        dir += dd * (2.0 * rng_uniform(&r) - 1.0);
+    }
+    b->vc_n = speed * cos(dir);
+    b->vc_e = speed * sin(dir);
+}
+
 static void reset_boat(AqModel *m, int k, double t) {
     AqBoat *b = &m->boats[k];
     const uint64_t seed = ((uint64_t)(uint32_t)m->integer[I_SEED] << 32) | (uint32_t)BI(m, k, BI_RESET_SEED);
@@ -754,6 +769,7 @@ static void reset_boat(AqModel *m, int k, double t) {
     b->t_reset = t;
     b->hs = RP(m, R_WAVES_HS);
     b->dir_dev = 0.0;
+    reset_current(m, b, seed);
     b->gps_k = 0;
     b->episode_seen = BI(m, k, BI_EPISODE);
     sea_init(m, b);
@@ -778,9 +794,9 @@ int aq_do_step(AqModel *m, double t, double h_comm, AqMessage *msg) {
     const AqHull *h = &m->hull;
     const int n_sub = (int)ceil(h_comm / RP(m, R_SOLVER_STEP) - 1e-9);
     const double dt = h_comm / (n_sub > 0 ? n_sub : 1);
-    const double vcn = m->vc_n, vce = m->vc_e;
     for (int k = 0; k < AQ_N_BOATS; ++k) {
         AqBoat *b = &m->boats[k];
+        const double vcn = b->vc_n, vce = b->vc_e;
         if (BI(m, k, BI_EPISODE) != b->episode_seen) {
             reset_boat(m, k, t + h_comm);
             continue;

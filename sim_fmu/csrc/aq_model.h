@@ -59,6 +59,7 @@ typedef struct {
     double eta_wave;       /* surface elevation at the boat (m) */
     double t_reset;        /* communication time of the last reset (s) */
     double hs, dir_dev;    /* drifting significant height (m), direction deviation (rad) */
+    double vc_n, vc_e;     /* this boat's current, drawn at its reset (m/s, North and East) */
     int64_t gps_k;         /* index of the next GPS fix */
     int collided;
     int32_t episode_seen;
@@ -76,7 +77,6 @@ typedef struct {
     AqHull hull;
     AqBox boxes[AQ_MAX_BOXES];
     double ray_cos[AQ_N_RAYS], ray_sin[AQ_N_RAYS];
-    double vc_n, vc_e;     /* current velocity, North and East (m/s) */
     double ref_n, ref_e;   /* arena centre: the wave phases' reference point (m) */
     AqBoat boats[AQ_N_BOATS];
 } AqModel;

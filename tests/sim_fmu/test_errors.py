@@ -85,6 +85,8 @@ def write(tmp_path, text: str):
     ("name = 'x'\n[arena]\nnorth_min = 0\n", r"unknown key\(s\) \['north_min'\]"),
     ("[sea]\nhs_m = 'high'\n", r"sea\.hs_m = 'high' must be a finite number"),
     ("[sea]\nhs_m = 2.0\n", r"sea\.hs_m = 2\.0 must lie in \[sea\.hs_min_m, sea\.hs_max_m\]"),
+    ("[current]\ndirection_spread_deg = 270.0\n", r"current\.direction_spread_deg = 270\.0 must lie in \[0, 180\]"),
+    ("[current]\nspeed_spread_mps = -0.1\n", r"current\.speed_spread_mps = -0\.1 must not be negative"),
     ("[[circle]]\nnorth_m = 0\neast_m = 90\nradius_m = 1\n", r"circles\[0\] centre \(0\.0, 90\.0\) lies outside"),
     ("[targets]\nmode = 'sequence'\n", r"needs targets\.points"),
     ("[targets]\nmode = 'spiral'\n", r"targets\.mode = 'spiral'; use one of \['random', 'sequence'\]"),

@@ -129,6 +129,36 @@ def test_current_carries_an_idle_boat(open_fmu):
     assert col(fmu, "swaySpeed")[0] == pytest.approx(0.5, rel=1e-9)
 
 
+def test_a_current_spread_gives_each_reset_its_own_current_and_leaves_the_sea_alone(open_fmu):
+    spread = {"current.speed": 0.3, "current.direction": math.radians(90.0), "current.speedSpread": 0.2,
+              "current.directionSpread": math.radians(60.0)}
+    waves = CALM | {"waves.directionDrift": math.radians(30.0), "waves.driftTime": 5.0}  # a drift, no forces
+    fmu = open_fmu(8, OPEN_WATER | waves | spread)
+    plain = open_fmu(8, OPEN_WATER | waves | {"current.speed": 0.3, "current.direction": math.radians(90.0)})
+    drift = []
+    for f in (fmu, plain):
+        place(f, [(0.0, 20.0 * k, 0.0) for k in range(8)])
+        eta = []
+        for _ in range(50):
+            f.step()
+            eta.append([col(f, "seaStateHs"), col(f, "seaStateDirection")])
+        # a boat at rest relative to the water moves over ground with its current: (u, v) over
+        # ground in the body frame of a boat facing North is (current North, current East)
+        drift.append((col(f, "surgeSpeed") + 1j * col(f, "swaySpeed"), np.asarray(eta)))
+    (c, eta), (c0, eta0) = drift
+    np.testing.assert_array_equal(eta, eta0)  # the same sea drift: the draw has its own generator
+    assert eta.std(axis=0).max() > 0  # which does drift
+    assert np.abs(c0 - 0.3j).max() < 1e-9
+    speed, direction = np.abs(c), np.degrees(np.angle(c))
+    assert speed.min() >= 0.1 - 1e-9 and speed.max() <= 0.5 + 1e-9
+    assert direction.min() >= 30.0 - 1e-6 and direction.max() <= 150.0 + 1e-6
+    assert speed.std() > 0.03 and direction.std() > 10.0  # the boats do differ
+    place(fmu, [(0.0, 20.0 * k, 0.0) for k in range(8)], seed=1)  # the same reset seeds: the same currents
+    for _ in range(50):
+        fmu.step()
+    np.testing.assert_allclose(col(fmu, "surgeSpeed") + 1j * col(fmu, "swaySpeed"), c, atol=1e-9)
+
+
 def test_results_converge_as_the_internal_step_shrinks(open_fmu):
     finals = []
     for h in (0.1, 0.05, 0.025, 0.0125):
