@@ -134,7 +134,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     runs = [("unshielded", None)] + ([("shielded", args.shield)] if args.shield else [])
     for label, shield in runs:
-        r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield)
+        r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield,
+                            progress=sys.stderr.isatty())
         line = (f"{label:>10}: {r['reached']}/{r['episodes']} targets ({100 * r['success_rate']:.1f} %), "
                 f"{r['collisions']} collisions, {r['timeouts']} time-outs")
         if shield:

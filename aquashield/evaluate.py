@@ -13,16 +13,20 @@ from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sim_fmu.scenario import Scenario
 
 INTERVENTION_WINDOW_STEPS = 30
 """A collision within this many control steps (3 s) of a shield intervention is counted
 as one that came soon after an intervention."""
 
 
-def evaluate_policy(policy: str | Path, scenario: str = "test", episodes: int = 48, seed: int = 0,
-                    shield: str | Path | None = None) -> dict:
+def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test", episodes: int = 48, seed: int = 0,
+                    shield: str | Path | None = None, progress: bool = False) -> dict:
     """Targets reached, collisions and time-outs over ``episodes`` episodes.
 
     With ``shield`` (the policy's index) every decision passes the runtime's
@@ -33,7 +37,9 @@ def evaluate_policy(policy: str | Path, scenario: str = "test", episodes: int = 
     run ended. The pairs say what the shield changed: ``shield_caused_collisions`` counts
     episodes whose shielded run collided while the unshielded one did not,
     ``shield_prevented_collisions`` the reverse, and ``unshielded_paired`` the unshielded
-    outcomes from the same starts."""
+    outcomes from the same starts. ``progress`` shows a progress bar over the episodes."""
+    from tqdm import tqdm
+
     from runtime.guard import ShieldGuard
     from runtime.policy import Policy
     from shield.index import load_index
@@ -50,7 +56,8 @@ def evaluate_policy(policy: str | Path, scenario: str = "test", episodes: int = 
     paired: Counter = Counter()
     try:
         obs, _ = env.reset(seed=seed)
-        for _ in range(episodes):
+        label = f"evaluate {Path(policy).name} on {env.scenario.name}" + (" (shielded)" if guard else "")
+        for _ in tqdm(range(episodes), desc=label, unit="episode", disable=not progress):
             if guard is not None:
                 snap = env.task.get_state()
                 free, _, _ = _episode(env, pol, None, obs, Counter())
