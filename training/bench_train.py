@@ -223,12 +223,13 @@ def _plot(cfg: BenchTrainConfig, curves: dict[str, np.ndarray]) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 4.2), dpi=110)
-    FigureCanvasAgg(fig)
     panels = [("value-based (7 actions)", ("rainbow", "grainbow", "per")),
               ("policy-gradient (2 motors)", ("ppo", "gppo", "peppo"))]
+    panels = [p for p in panels if any(a in curves for a in p[1])] or panels[:1]  # a family that ran
+    fig = Figure(figsize=(5.5 * len(panels), 4.2), dpi=110)
+    FigureCanvasAgg(fig)
     for i, (title, names) in enumerate(panels):
-        ax = fig.add_subplot(1, 2, i + 1)
+        ax = fig.add_subplot(1, len(panels), i + 1)
         for a in names:
             if a not in curves:
                 continue

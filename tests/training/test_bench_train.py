@@ -25,6 +25,17 @@ def test_bootstrap_interval_brackets_the_estimate():
     assert bootstrap_ci(np.full(5, 0.7)) == pytest.approx((0.7, 0.7))
 
 
+@pytest.mark.parametrize("algos, panels", [(("ppo", "peppo"), 1), (("per",), 1), (("rainbow", "ppo"), 2)])
+def test_the_curves_have_a_panel_per_family_that_ran(tmp_path, algos, panels):
+    from training.bench_train import BenchTrainConfig, _plot
+
+    cfg = BenchTrainConfig(tmp_path, (0, 1), 10, algos, "mlp", 1, 1.0, False)
+    curves = {a: np.random.default_rng(0).random((2, 10)) for a in algos}
+    png = _plot(cfg, curves).read_bytes()
+    width = int.from_bytes(png[16:20], "big")  # the PNG header's width
+    assert width == round(5.5 * 110) * panels
+
+
 def test_bench_train_writes_curves_and_table(tmp_path):
     out = tmp_path / "bench"
     cmd = [sys.executable, "-m", "aquashield.cli", "bench", "train", "--out", str(out), "--seeds", "0",
