@@ -108,13 +108,5 @@ def _decide(pol, guard, obs: np.ndarray) -> tuple:
     d = pol.decide(obs)
     if guard is None:
         return (d.action if pol.discrete else d.motors.astype(np.float32)), False
-    x = np.concatenate([obs.astype(np.float64), state])
-    trees = guard.in_force(x, x, x)
-    guard.checks += 1
-    if pol.discrete:
-        action, verdict = guard.check_discrete(d.q, d.action, trees)
-    else:
-        action, verdict = guard.check_continuous(d.motors, trees)
-        action = np.asarray(action, np.float32)
-    guard.interventions += verdict.replaced
-    return action, verdict.replaced
+    command, verdict = guard.apply(d, obs, obs, obs, state)  # the exact observation: a point box
+    return (command if pol.discrete else np.asarray(command, np.float32)), verdict.replaced

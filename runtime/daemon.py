@@ -456,18 +456,13 @@ class Daemon:
         action, motors, verdict = dec.action, dec.motors, None
         if self.guard is not None:
             lo, hi = observation_box(obs, self.est, (tn, te), self.distance_max, self.cfg.lidar_halfwidth)
-            # A recurrent policy's index is over (observation, state): the state is known exactly.
-            trees = self.guard.in_force(np.concatenate([obs, state]), np.concatenate([lo, state]),
-                                        np.concatenate([hi, state]))
-            self.guard.checks += 1
+            command, verdict = self.guard.apply(dec, obs, lo, hi, state)
             if self.policy.discrete:
-                action, verdict = self.guard.check_discrete(dec.q, dec.action, trees)
-                motors = self.policy.motor_table[action]
+                action, motors = command, self.policy.motor_table[command]
             else:
-                motors, verdict = self.guard.check_continuous(dec.motors, trees)
+                motors = command
             if verdict.replaced:
                 self.stats.interventions += 1
-                self.guard.interventions += 1
                 self.log(f"shield: {verdict.reason}")
         t4 = time.perf_counter()
         self._send_motors(motors)

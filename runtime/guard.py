@@ -72,6 +72,21 @@ class ShieldGuard:
                 out.append(t)
         return out
 
+    def apply(self, decision, obs: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarray
+              ) -> tuple[int | np.ndarray, Verdict]:
+        """The command that may pass for the policy's ``decision`` (a :class:`runtime.policy.Decision`)
+        at ``obs``, whose uncertainty box is [lo, hi]; a recurrent policy's ``state`` (known
+        exactly) extends all three. The action index for a discrete policy, the motor powers
+        for a continuous one; the check and any intervention are counted."""
+        trees = self.in_force(np.concatenate([obs, state]), np.concatenate([lo, state]), np.concatenate([hi, state]))
+        self.checks += 1
+        if self.discrete:
+            command, verdict = self.check_discrete(decision.q, decision.action, trees)
+        else:
+            command, verdict = self.check_continuous(decision.motors, trees)
+        self.interventions += verdict.replaced
+        return command, verdict
+
     def check_discrete(self, q: np.ndarray, action: int, trees: list) -> tuple[int, Verdict]:
         v = Verdict([t.property for t in trees])
         forbidden = set().union(*(set(t.forbidden_actions) for t in trees)) if trees else set()
