@@ -60,12 +60,11 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
         for _ in tqdm(range(episodes), desc=label, unit="episode", disable=not progress):
             if guard is not None:
                 snap = env.task.get_state()
-                free, _, _ = _episode(env, pol, None, obs, Counter())
+                free, _ = _episode(env, pol, None, obs, Counter())
                 paired[free] += 1
                 env.task.set_state(snap)
-            outcome, replaced, since = _episode(env, pol, guard, obs, out)
+            outcome, since = _episode(env, pol, guard, obs, out)
             out[outcome] += 1
-            out["interventions"] += replaced
             if guard is not None:
                 out["shield_caused_collisions"] += outcome == "collisions" != free
                 out["shield_prevented_collisions"] += free == "collisions" != outcome
@@ -77,7 +76,7 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     result = {"episodes": episodes, "reached": out["reached"], "collisions": out["collisions"],
               "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes, "steps": out["steps"]}
     if guard is not None:
-        result |= {"interventions": out["interventions"], "decisions": guard.checks,
+        result |= {"interventions": guard.interventions, "decisions": guard.checks,
                    "collisions_after_intervention": out["collisions_after_intervention"],
                    "shield_caused_collisions": out["shield_caused_collisions"],
                    "shield_prevented_collisions": out["shield_prevented_collisions"],
@@ -85,20 +84,20 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     return result
 
 
-def _episode(env, pol, guard, obs: np.ndarray, out: Counter) -> tuple[str, int, int | None]:
-    """Flies one episode from ``obs``, counting its control steps in ``out["steps"]``:
-    (outcome, interventions, control steps from the last intervention to the end, or None)."""
+def _episode(env, pol, guard, obs: np.ndarray, out: Counter) -> tuple[str, int | None]:
+    """Flies one episode from ``obs``, counting its control steps in ``out["steps"]`` (the
+    guard counts its checks and interventions): (outcome, control steps from the last
+    intervention to the end, or None)."""
     pol.reset()  # the recurrent state starts afresh at every target
-    replaced_total, since = 0, None
+    since = None
     while True:
         action, replaced = _decide(pol, guard, obs)
-        replaced_total += replaced
         since = 0 if replaced else (None if since is None else since + 1)
         obs, _r, term, trunc, info = env.step(action)
         out["steps"] += 1
         if term or trunc:
             outcome = "reached" if info.get("is_success") else "collisions" if term else "timeouts"
-            return outcome, replaced_total, since
+            return outcome, since
 
 
 def _decide(pol, guard, obs: np.ndarray) -> tuple:
