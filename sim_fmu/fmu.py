@@ -72,6 +72,10 @@ class ResetRequest:
     east_m: float
     heading_rad: float
     seed: int
+    circle_mask: int = -1
+    """Circles present for the boat from this reset on, bit i = circle i (-1: all)."""
+    box_mask: int = -1
+    """Boxes present, likewise."""
 
 
 @dataclass
@@ -205,7 +209,8 @@ class BatchFmu:
         self.outputs = np.zeros((n, len(fields)), np.float64)
         self._episode = [0] * n
         self._reset_vr = [[lay.boat_real_vr(k, f) for f in RESET_REAL_FIELDS] for k in range(n)]
-        self._reset_int_vr = [[lay.boat_int_vr(k, f) for f in ("episode", "resetSeed")] for k in range(n)]
+        self._reset_int_vr = [[lay.boat_int_vr(k, f) for f in ("episode", "resetSeed", "circleMask", "boxMask")]
+                              for k in range(n)]
         dll = self._fmu.dll
         self._fn_set, self._fn_get, self._fn_step = dll["fmi2SetReal"], dll["fmi2GetReal"], dll["fmi2DoStep"]
         self._fn_set_int = dll["fmi2SetInteger"]
@@ -280,7 +285,7 @@ class BatchFmu:
             val_r += (r.north_m, r.east_m, r.heading_rad)
             self._episode[r.boat] += 1
             vr_i += self._reset_int_vr[r.boat]
-            val_i += (self._episode[r.boat], r.seed)
+            val_i += (self._episode[r.boat], r.seed, r.circle_mask, r.box_mask)
         n_r, n_i = len(vr_r), len(vr_i)
         self._check("fmi2SetReal", self._fn_set(self._comp, (ctypes.c_uint32 * n_r)(*vr_r), ctypes.c_size_t(n_r),
                                                 (ctypes.c_double * n_r)(*val_r)))

@@ -23,17 +23,19 @@ import math
 from dataclasses import dataclass, replace
 from enum import Enum
 
-MAX_CIRCLES = 24
-"""Capacity for circular obstacles (``nCircles`` of them are active)."""
-MAX_BOXES = 12
-"""Capacity for rotated-box obstacles (``nBoxes`` of them are active)."""
+MAX_CIRCLES = 32
+"""Capacity for circular obstacles (``nCircles`` of them are active; one bit each of a
+boat's ``circleMask``)."""
+MAX_BOXES = 16
+"""Capacity for rotated-box obstacles (``nBoxes`` of them are active; one bit each of a
+boat's ``boxMask``)."""
 MAX_WAVE_COMPONENTS = 32
 """Capacity for the spectral wave components of each boat's sea."""
 N_RAYS = 15
 """Lidar rays over [-90 deg, +90 deg] of the bow (the observation contract)."""
 
 BOAT_REAL_STRIDE = 40
-BOAT_INT_STRIDE = 2
+BOAT_INT_STRIDE = 4
 
 
 class Causality(Enum):
@@ -230,6 +232,12 @@ BOAT_INT_FIELDS: list[Variable] = [
     boat_field("resetSeed", "BOAT_RESET_SEED", VarType.INTEGER, Causality.INPUT,
               "Seed of the boat's sea and sensor noise, read at each reset", 0, None, 0,
               2**31 - 1, discrete=True),
+    boat_field("circleMask", "BOAT_CIRCLE_MASK", VarType.INTEGER, Causality.INPUT,
+              "Circular obstacles present for this boat, bit i = circle i (-1: all), read at each "
+              "reset", -1, discrete=True),
+    boat_field("boxMask", "BOAT_BOX_MASK", VarType.INTEGER, Causality.INPUT,
+              "Box obstacles present for this boat, bit i = box i (-1: all), read at each reset", -1,
+              discrete=True),
 ]
 
 if len(BOAT_REAL_FIELDS) > BOAT_REAL_STRIDE or len(BOAT_INT_FIELDS) > BOAT_INT_STRIDE:

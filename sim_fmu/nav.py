@@ -78,6 +78,9 @@ class NavTask:
         self._start_index = np.zeros(n_boats, np.int64)
         self._target_index = np.zeros(n_boats, np.int64)
         self.last_success = np.zeros(n_boats, bool)
+        self.layouts = np.full((n_boats, 2), -1, np.int64)
+        """Each boat's (circleMask, boxMask) since its last reset (all -1 on a fixed layout)."""
+        self._rasters: dict[tuple[int, int], np.ndarray] = {}
         r = scenario.reward
         self._scale = r.distance_scale_per_m
         self._terminal_reward = np.array([0.0, r.reach, r.collision])
@@ -90,7 +93,7 @@ class NavTask:
     # ------------------------------------------------------------- checkpoints
     _STATE_ARRAYS = ("targets", "_dist", "_bear", "_reward", "_collided", "_reached", "_terminated", "_truncated",
                      "_outcome", "obs", "prev_distance", "episode_steps", "_start_index", "_target_index",
-                     "last_success")
+                     "last_success", "layouts")
 
     def get_state(self) -> dict:
         """Everything needed to continue exactly: the FMU's serialised state, the motor
@@ -109,6 +112,9 @@ class NavTask:
         from sim_fmu.fmu import FmuSnapshot
 
         for k in self._STATE_ARRAYS:
+            if k == "layouts" and k not in state:  # checkpoints before random layouts: the whole pool
+                self.layouts[:] = -1
+                continue
             dst, src = getattr(self, k), np.asarray(state[k])
             if src.shape != dst.shape:
                 raise ValueError(f"checkpoint field {k} has shape {src.shape}, this task {dst.shape} "
@@ -120,13 +126,26 @@ class NavTask:
             self.fmu.inputs[...] = state["inputs"]
 
     # ------------------------------------------------------------------ resets
+    def _raster(self, k: int) -> np.ndarray | None:
+        """The clearance raster of boat ``k``'s layout (None: the scenario's fixed one)."""
+        if not self.scenario.random_layout.varies:
+            return None
+        key = (int(self.layouts[k, 0]), int(self.layouts[k, 1]))
+        raster = self._rasters.get(key)
+        if raster is None:
+            if len(self._rasters) >= 4 * self.n:  # layouts rarely repeat: keep the live ones
+                live = {(int(c), int(b)) for c, b in self.layouts}
+                self._rasters = {q: r for q, r in self._rasters.items() if q in live}
+            raster = self._rasters[key] = self.scenario.layout_raster(key)
+        return raster
+
     def _start_pose(self, k: int, rng: np.random.Generator) -> tuple[float, float, float]:
         st = self.scenario.start
         if st.mode is StartMode.FIXED:
             n, e, h = st.poses[self._start_index[k] % len(st.poses)]
             self._start_index[k] += 1
             return n, e, math.radians(h)
-        n, e = self.scenario.sample_free_point(rng, st.clearance_m)
+        n, e = self.scenario.sample_free_point(rng, st.clearance_m, raster=self._raster(k))
         return n, e, float(rng.uniform(-math.pi, math.pi))
 
     def _new_target(self, k: int, rng: np.random.Generator, pos: tuple[float, float]) -> None:
@@ -136,7 +155,7 @@ class NavTask:
             self._target_index[k] += 1
         else:
             self.targets[k] = self.scenario.sample_free_point(rng, t.clearance_m, pos, t.min_distance_m,
-                                                              t.max_distance_m)
+                                                              t.max_distance_m, self._raster(k))
 
     def begin_episodes(self, boats: list[int], rngs: list[np.random.Generator], restart: list[bool]) -> bool:
         """Starts a new episode on each listed boat.
@@ -154,8 +173,10 @@ class NavTask:
             if keep and self.last_success[k] and not fresh:
                 pos = (float(self._north[k]), float(self._east[k]))
             else:
+                self.layouts[k] = self.scenario.draw_layout(rng)
                 n, e, h = self._start_pose(k, rng)
-                requests.append(ResetRequest(k, n, e, h, int(rng.integers(0, 2**31 - 1))))
+                requests.append(ResetRequest(k, n, e, h, int(rng.integers(0, 2**31 - 1)),
+                                             int(self.layouts[k, 0]), int(self.layouts[k, 1])))
                 pos = (n, e)
             self._new_target(k, rng, pos)
             self.episode_steps[k] = 0

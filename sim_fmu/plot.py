@@ -26,15 +26,19 @@ def _figure(size_in: float = 6.0):
     return fig
 
 
-def _draw_arena(ax, scenario: Scenario) -> None:
+def _draw_arena(ax, scenario: Scenario, layout: tuple[int, int] = (-1, -1)) -> None:
+    """The arena and the obstacles of ``layout`` (the scenario's (circleMask, boxMask); all by default)."""
     from matplotlib.patches import Circle, Polygon, Rectangle
 
     a = scenario.arena
     ax.add_patch(Rectangle((a.east_min_m, a.north_min_m), a.east_max_m - a.east_min_m,
                            a.north_max_m - a.north_min_m, fill=True, fc="#e8f1fb", ec="#1f3b57", lw=2))
-    for c in scenario.circles:
-        ax.add_patch(Circle((c.east_m, c.north_m), c.radius_m, fc="#3a6ea5", ec="#1f3b57"))
-    for b in scenario.boxes:
+    for i, c in enumerate(scenario.pool_circles):
+        if layout[0] >> i & 1:
+            ax.add_patch(Circle((c.east_m, c.north_m), c.radius_m, fc="#3a6ea5", ec="#1f3b57"))
+    for i, b in enumerate(scenario.pool_boxes):
+        if not layout[1] >> i & 1:
+            continue
         ang = math.radians(b.angle_deg)
         ax_n, ax_e = math.cos(ang), math.sin(ang)
         corners = []
@@ -101,6 +105,29 @@ def plot_trajectories(path: str | Path, scenario: Scenario, trajectories: Sequen
         ax.plot([tg[1]], [tg[0]], "*", color="#d62828", ms=9)
         ax.plot([tr[0, 1]], [tr[0, 0]], ".", color="k", ms=5)
     return _finish(fig, ax, path, title, colours, ncol=2)
+
+
+def plot_layouts(path: str | Path, scenario: Scenario, layouts: Sequence[tuple[int, int]], title: str) -> Path:
+    """Writes a PNG of drawn layouts (:meth:`Scenario.draw_layout`) side by side."""
+    fig = _figure(3.0 * len(layouts))
+    fig.set_size_inches(3.0 * len(layouts), 3.4)
+    for j, layout in enumerate(layouts):
+        ax = fig.add_axes((j / len(layouts) + 0.01, 0.02, 1 / len(layouts) - 0.02, 0.84))
+        _draw_arena(ax, scenario, layout)
+        a = scenario.arena
+        ax.set_xlim(a.east_min_m, a.east_max_m)
+        ax.set_ylim(a.north_min_m, a.north_max_m)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_xlabel("")
+        ax.set_ylabel("")
+    fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
 
 
 SHIELD_COLOURS = {"policy": "#2a9d8f", "shield in force": "#e9c46a", "shield replaced": "#d62828",

@@ -80,6 +80,36 @@ class Box:
 
 
 @dataclass(frozen=True)
+class RandomLayout:
+    """A layout that changes from episode to episode (domain randomisation of the obstacles).
+
+    The scenario's obstacle *pool* is its listed circles and boxes plus ``circles`` and
+    ``boxes`` more drawn once, uniformly in the arena, from ``seed``. At every boat reset
+    each obstacle of the pool is present with probability ``presence``, drawn from the
+    episode's random stream; a boat that sails on after reaching a target keeps its
+    layout. The defaults (nothing drawn, presence 1) are a fixed layout."""
+
+    circles: int = 0
+    """Circles drawn into the pool."""
+    boxes: int = 0
+    """Boxes drawn into the pool."""
+    presence: float = 1.0
+    """Probability that each obstacle of the pool is present in an episode."""
+    circle_radius_m: tuple[float, float] = (1.0, 2.5)
+    """Range of the drawn circles' radii."""
+    box_half_length_m: tuple[float, float] = (1.0, 6.0)
+    """Range of the drawn boxes' half lengths."""
+    box_half_width_m: tuple[float, float] = (0.5, 1.5)
+    """Range of the drawn boxes' half widths (their angle is uniform)."""
+    seed: int = 0
+    """Seed of the drawn pool (the pool is part of the scenario, the same in every run)."""
+
+    @property
+    def varies(self) -> bool:
+        return self.presence < 1.0
+
+
+@dataclass(frozen=True)
 class Start:
     mode: StartMode = StartMode.RANDOM
     """How start poses are chosen."""
@@ -232,6 +262,7 @@ class Scenario:
     current: Current = field(default_factory=Current)
     sensors: Sensors = field(default_factory=Sensors)
     faults: Faults = field(default_factory=Faults)
+    random_layout: RandomLayout = field(default_factory=RandomLayout)
     solver_step_s: float = 0.05
     """Internal integration step of the FMU."""
     distance_max_m: float | None = None
@@ -261,32 +292,100 @@ class Scenario:
             "current.speedSpread": c.speed_spread_mps,
             "current.directionSpread": math.radians(c.direction_spread_deg),
             "solver.step": self.solver_step_s,
-            "nCircles": len(self.circles), "nBoxes": len(self.boxes),
+            "nCircles": len(self.pool_circles), "nBoxes": len(self.pool_boxes),
         }
-        for i, ob in enumerate(self.circles):
+        for i, ob in enumerate(self.pool_circles):
             p |= {f"circle[{i}].north": ob.north_m, f"circle[{i}].east": ob.east_m,
                   f"circle[{i}].radius": ob.radius_m}
-        for i, ob in enumerate(self.boxes):
+        for i, ob in enumerate(self.pool_boxes):
             p |= {f"box[{i}].north": ob.north_m, f"box[{i}].east": ob.east_m,
                   f"box[{i}].halfLength": ob.half_length_m, f"box[{i}].halfWidth": ob.half_width_m,
                   f"box[{i}].angle": math.radians(ob.angle_deg)}
         return p
 
+    # -------------------------------------------------------------- obstacles
+    @cached_property
+    def _drawn_pool(self) -> tuple[tuple[Circle, ...], tuple[Box, ...]]:
+        r, a = self.random_layout, self.arena
+        rng = np.random.default_rng(r.seed)
+
+        def centre() -> tuple[float, float]:
+            return (float(rng.uniform(a.north_min_m, a.north_max_m)), float(rng.uniform(a.east_min_m, a.east_max_m)))
+
+        circles = tuple(Circle(*centre(), float(rng.uniform(*r.circle_radius_m))) for _ in range(r.circles))
+        boxes = tuple(Box(*centre(), float(rng.uniform(*r.box_half_length_m)), float(rng.uniform(*r.box_half_width_m)),
+                          float(rng.uniform(0.0, 180.0))) for _ in range(r.boxes))
+        return circles, boxes
+
+    @property
+    def pool_circles(self) -> tuple[Circle, ...]:
+        """Every circle the FMU holds: the listed ones, then those of ``random_layout``."""
+        return self.circles + self._drawn_pool[0]
+
+    @property
+    def pool_boxes(self) -> tuple[Box, ...]:
+        """Every box the FMU holds: the listed ones, then those of ``random_layout``."""
+        return self.boxes + self._drawn_pool[1]
+
+    def draw_layout(self, rng: np.random.Generator) -> tuple[int, int]:
+        """The obstacles present in one episode, as the FMU's (circleMask, boxMask): bit i
+        set = pool obstacle i present. -1 (all) for a fixed layout, without drawing."""
+        r = self.random_layout
+        if not r.varies:
+            return -1, -1
+        present = rng.random(len(self.pool_circles) + len(self.pool_boxes)) < r.presence
+        nc = len(self.pool_circles)
+        return _mask(present[:nc]), _mask(present[nc:])
+
+    def require_fixed_layout(self, what: str) -> None:
+        """Refuses a layout that changes per episode where ``what`` flies one layout."""
+        if self.random_layout.varies:
+            raise ScenarioError(f"scenario {self.name!r} draws a new obstacle layout every episode "
+                                f"(random_layout.presence = {self.random_layout.presence}); {what} flies one fixed "
+                                "layout: use a scenario without [random_layout], e.g. 'test'")
+
     # -------------------------------------------------------------- geometry
-    def point_clearance(self, north_m: np.ndarray, east_m: np.ndarray) -> np.ndarray:
-        """Distance from points to the nearest obstacle or wall (0 inside), vectorised."""
+    def point_clearance(self, north_m: np.ndarray, east_m: np.ndarray,
+                        layout: tuple[int, int] = (-1, -1)) -> np.ndarray:
+        """Distance from points to the nearest obstacle or wall (0 inside), vectorised;
+        ``layout`` = (circleMask, boxMask) of :meth:`draw_layout` counts only the obstacles present."""
         n, e = np.asarray(north_m, float), np.asarray(east_m, float)
         a = self.arena
         d = np.minimum.reduce([n - a.north_min_m, a.north_max_m - n, e - a.east_min_m, a.east_max_m - e])
-        for c in self.circles:
-            d = np.minimum(d, np.hypot(n - c.north_m, e - c.east_m) - c.radius_m)
-        for b in self.boxes:
-            ca, sa = math.cos(math.radians(b.angle_deg)), math.sin(math.radians(b.angle_deg))
-            x = (n - b.north_m) * ca + (e - b.east_m) * sa
-            y = -(n - b.north_m) * sa + (e - b.east_m) * ca
-            dx, dy = np.abs(x) - b.half_length_m, np.abs(y) - b.half_width_m
-            d = np.minimum(d, np.hypot(np.maximum(dx, 0), np.maximum(dy, 0)) + np.minimum(np.maximum(dx, dy), 0))
+        for i, c in enumerate(self.pool_circles):
+            if layout[0] >> i & 1:
+                d = np.minimum(d, _circle_distance(c, n, e))
+        for i, b in enumerate(self.pool_boxes):
+            if layout[1] >> i & 1:
+                d = np.minimum(d, _box_distance(b, n, e))
         return np.maximum(d, 0.0)
+
+    @cached_property
+    def _raster_grid(self) -> tuple[np.ndarray, np.ndarray]:
+        a, res = self.arena, _RASTER_M
+        n = a.north_min_m + res * (np.arange(int(np.ceil((a.north_max_m - a.north_min_m) / res))) + 0.5)
+        e = a.east_min_m + res * (np.arange(int(np.ceil((a.east_max_m - a.east_min_m) / res))) + 0.5)
+        return np.meshgrid(n, e, indexing="ij")
+
+    @cached_property
+    def _obstacle_rasters(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower bounds of the clearance to the walls alone, and to each pool obstacle alone
+        (circles, then boxes), on the raster grid (float32, rounded down)."""
+        nn, ee = self._raster_grid
+        slack = _RASTER_M * math.sqrt(0.5) + 1e-3  # the cell's half diagonal, and float32 rounding
+        walls = self.point_clearance(nn, ee, (0, 0)) - slack
+        each = [_circle_distance(c, nn, ee) for c in self.pool_circles] + [_box_distance(b, nn, ee)
+                                                                           for b in self.pool_boxes]
+        return walls.astype(np.float32), (np.array(each) - slack).astype(np.float32)
+
+    def layout_raster(self, layout: tuple[int, int]) -> np.ndarray:
+        """Lower bounds of the point clearance of one drawn layout on the raster grid, for
+        :meth:`sample_free_point`."""
+        walls, each = self._obstacle_rasters
+        nc = len(self.pool_circles)
+        present = [i for i in range(nc) if layout[0] >> i & 1]
+        present += [nc + i for i in range(len(self.pool_boxes)) if layout[1] >> i & 1]
+        return np.minimum(walls, each[present].min(axis=0)) if present else walls.copy()
 
     @cached_property
     def _clearance_raster(self) -> list[list[float]]:
@@ -296,18 +395,18 @@ class Scenario:
         diagonal bounds it from below everywhere in the cell. Kept as nested lists:
         the sampler reads single cells, which is faster on lists than on arrays.
         """
-        a, res = self.arena, _RASTER_M
-        n = a.north_min_m + res * (np.arange(int(np.ceil((a.north_max_m - a.north_min_m) / res))) + 0.5)
-        e = a.east_min_m + res * (np.arange(int(np.ceil((a.east_max_m - a.east_min_m) / res))) + 0.5)
-        nn, ee = np.meshgrid(n, e, indexing="ij")
-        return (self.point_clearance(nn, ee) - res * math.sqrt(0.5)).tolist()
+        nn, ee = self._raster_grid
+        return (self.point_clearance(nn, ee) - _RASTER_M * math.sqrt(0.5)).tolist()
 
     def sample_free_point(self, rng: np.random.Generator, clearance_m: float,
                           near: tuple[float, float] | None = None, min_distance_m: float = 0.0,
-                          max_distance_m: float = math.inf) -> tuple[float, float]:
+                          max_distance_m: float = math.inf, raster: np.ndarray | None = None
+                          ) -> tuple[float, float]:
         """A uniform point with at least ``clearance_m`` to every obstacle and wall (and
-        within the distance band from ``near``), by rejection against the clearance raster."""
-        a, lower, inv = self.arena, self._clearance_raster, 1.0 / _RASTER_M
+        within the distance band from ``near``), by rejection against the clearance raster
+        (of the whole pool, or ``raster`` = :meth:`layout_raster` of one drawn layout)."""
+        a, inv = self.arena, 1.0 / _RASTER_M
+        lower = self._clearance_raster if raster is None else raster
         span_n, span_e = a.north_max_m - a.north_min_m, a.east_max_m - a.east_min_m
         lo2, hi2 = min_distance_m * min_distance_m, max_distance_m * max_distance_m
         for _ in range(20_000):
@@ -326,6 +425,24 @@ class Scenario:
 
 
 _RASTER_M = 0.25
+
+
+def _mask(present: np.ndarray) -> int:
+    """Bits 0.. of ``present`` as the FMU's signed 32-bit mask."""
+    m = sum(1 << i for i in np.flatnonzero(present).tolist())
+    return m - (1 << 32) if m >= 1 << 31 else m
+
+
+def _circle_distance(c: Circle, n: np.ndarray, e: np.ndarray) -> np.ndarray:
+    return np.hypot(n - c.north_m, e - c.east_m) - c.radius_m
+
+
+def _box_distance(b: Box, n: np.ndarray, e: np.ndarray) -> np.ndarray:
+    ca, sa = math.cos(math.radians(b.angle_deg)), math.sin(math.radians(b.angle_deg))
+    x = (n - b.north_m) * ca + (e - b.east_m) * sa
+    y = -(n - b.north_m) * sa + (e - b.east_m) * ca
+    dx, dy = np.abs(x) - b.half_length_m, np.abs(y) - b.half_width_m
+    return np.hypot(np.maximum(dx, 0), np.maximum(dy, 0)) + np.minimum(np.maximum(dx, dy), 0)
 
 
 # ------------------------------------------------------------------- loading
@@ -348,7 +465,7 @@ def _build(cls: type, data: Any, where: str) -> Any:
 
 _NESTED = {"Arena": Arena, "Start": Start, "Targets": Targets, "Episode": Episode, "Reward": Reward,
            "Sea": Sea, "Current": Current, "Sensors": Sensors,
-           "Faults": Faults}
+           "Faults": Faults, "RandomLayout": RandomLayout}
 
 
 def _convert(ftype: str, value: Any, where: str) -> Any:
@@ -378,6 +495,13 @@ def _convert(ftype: str, value: Any, where: str) -> Any:
             return enum(value)
         except ValueError:
             raise ScenarioError(f"{where} = {value!r}; use one of {[m.value for m in enum]}") from None
+    if ftype == "tuple[float, float]":
+        if not isinstance(value, list) or len(value) != 2:
+            raise ScenarioError(f"{where} = {value!r} must be a [low, high] pair of numbers")
+        low, high = (_convert("float", x, where) for x in value)
+        if not low <= high:
+            raise ScenarioError(f"{where} = {value!r}: the low end must not exceed the high end")
+        return low, high
     if ftype.startswith("tuple[tuple[float"):
         width = ftype.count("float")
         if not isinstance(value, list) or not all(isinstance(p, list) and len(p) == width for p in value):
@@ -407,8 +531,18 @@ def _validate(s: Scenario, where: str) -> None:
             raise ScenarioError(f"{where}: boxes[{i}] centre ({b.north_m}, {b.east_m}) lies outside the arena")
     from sim_fmu.layout import MAX_BOXES, MAX_CIRCLES, MAX_WAVE_COMPONENTS
 
-    if len(s.circles) > MAX_CIRCLES or len(s.boxes) > MAX_BOXES:
-        raise ScenarioError(f"{where}: at most {MAX_CIRCLES} circles and {MAX_BOXES} boxes are supported")
+    r = s.random_layout
+    if r.circles < 0 or r.boxes < 0:
+        raise ScenarioError(f"{where}: random_layout.circles = {r.circles} and random_layout.boxes = {r.boxes} "
+                            "must not be negative")
+    if len(s.pool_circles) > MAX_CIRCLES or len(s.pool_boxes) > MAX_BOXES:
+        raise ScenarioError(f"{where}: {len(s.pool_circles)} circles and {len(s.pool_boxes)} boxes (listed plus "
+                            f"random_layout's); at most {MAX_CIRCLES} circles and {MAX_BOXES} boxes are supported")
+    if not 0.0 < r.presence <= 1.0:
+        raise ScenarioError(f"{where}: random_layout.presence = {r.presence} must lie in (0, 1] (1: a fixed layout)")
+    for key in ("circle_radius_m", "box_half_length_m", "box_half_width_m"):
+        if getattr(r, key)[0] <= 0:
+            raise ScenarioError(f"{where}: random_layout.{key} = {list(getattr(r, key))} must be positive")
     if not 1 <= s.sea.components <= MAX_WAVE_COMPONENTS:
         raise ScenarioError(f"{where}: sea.components = {s.sea.components} must be in [1, {MAX_WAVE_COMPONENTS}]")
     if s.current.speed_mps < 0 or s.current.speed_spread_mps < 0:

@@ -623,8 +623,12 @@ static double rect_wall_distance(const AqModel *m, const Rect *r) {
     return d > 0.0 ? d : 0.0;
 }
 
+/* Whether obstacle i is present in the boat's layout (the masks it took at its reset). */
+static int has_circle(const AqBoat *b, int i) { return (int)((b->circle_mask >> i) & 1u); }
+static int has_box(const AqBoat *b, int i) { return (int)((b->box_mask >> i) & 1u); }
+
 /* Whether the hull touches or overlaps an obstacle or leaves the arena. */
-static int hull_collides(const AqModel *m, const Rect *r) {
+static int hull_collides(const AqModel *m, const AqBoat *boat, const Rect *r) {
     for (int i = 0; i < 4; ++i) {
         if (r->corner_n[i] <= RP(m, R_ARENA_NMIN) || r->corner_n[i] >= RP(m, R_ARENA_NMAX) ||
             r->corner_e[i] <= RP(m, R_ARENA_EMIN) || r->corner_e[i] >= RP(m, R_ARENA_EMAX))
@@ -632,12 +636,14 @@ static int hull_collides(const AqModel *m, const Rect *r) {
     }
     const double rb = m->hull.bound_radius;
     for (int i = 0; i < m->integer[I_N_CIRCLES]; ++i) {
+        if (!has_circle(boat, i)) continue;
         const double *c = &m->real[R_CIRCLE_BASE + 3 * i];
         const double dn = c[0] - r->n, de = c[1] - r->e, lim = rb + c[2];
         if (dn * dn + de * de >= lim * lim) continue;
         if (rect_point_distance(r, c[0], c[1]) <= c[2]) return 1;
     }
     for (int i = 0; i < m->integer[I_N_BOXES]; ++i) {
+        if (!has_box(boat, i)) continue;
         const AqBox *b = &m->boxes[i];
         const double dn = b->n - r->n, de = b->e - r->e, lim = rb + b->radius;
         if (dn * dn + de * de >= lim * lim) continue;
@@ -647,10 +653,11 @@ static int hull_collides(const AqModel *m, const Rect *r) {
 }
 
 /* Clearance of the hull: distance to the nearest obstacle or wall, 0 on contact. */
-static double hull_clearance(const AqModel *m, const Rect *r) {
+static double hull_clearance(const AqModel *m, const AqBoat *boat, const Rect *r) {
     double d = rect_wall_distance(m, r);
     const double rb = m->hull.bound_radius;
     for (int i = 0; i < m->integer[I_N_CIRCLES] && d > 0.0; ++i) {
+        if (!has_circle(boat, i)) continue;
         const double *c = &m->real[R_CIRCLE_BASE + 3 * i];
         const double dn = c[0] - r->n, de = c[1] - r->e, lim = d + rb + c[2];
         if (dn * dn + de * de >= lim * lim) continue; /* bounding circles farther than d */
@@ -658,6 +665,7 @@ static double hull_clearance(const AqModel *m, const Rect *r) {
         d = minf(d, di > 0.0 ? di : 0.0);
     }
     for (int i = 0; i < m->integer[I_N_BOXES] && d > 0.0; ++i) {
+        if (!has_box(boat, i)) continue;
         const AqBox *b = &m->boxes[i];
         const double dn = b->n - r->n, de = b->e - r->e, lim = d + rb + b->radius;
         if (dn * dn + de * de >= lim * lim) continue;
@@ -673,11 +681,13 @@ static void lidar_scan(const AqModel *m, AqBoat *b, double cp, double sp, double
     const double range = RP(m, R_LIDAR_MAX_RANGE), noise = RP(m, R_LIDAR_NOISE_STD);
     int near_c[AQ_MAX_CIRCLES], near_b[AQ_MAX_BOXES], nc = 0, nb = 0;
     for (int i = 0; i < m->integer[I_N_CIRCLES]; ++i) {
+        if (!has_circle(b, i)) continue;
         const double *c = &m->real[R_CIRCLE_BASE + 3 * i];
         const double dn = c[0] - n, de = c[1] - e, lim = range + c[2];
         if (dn * dn + de * de < lim * lim) near_c[nc++] = i;
     }
     for (int i = 0; i < m->integer[I_N_BOXES]; ++i) {
+        if (!has_box(b, i)) continue;
         const AqBox *q = &m->boxes[i];
         const double dn = q->n - n, de = q->e - e, lim = range + q->radius;
         if (dn * dn + de * de < lim * lim) near_b[nb++] = i;
@@ -713,7 +723,7 @@ static void write_outputs(AqModel *m, int k, double t_loc) {
     BR(m, k, B_NR) = b->x[X_NR];
     lidar_scan(m, b, cp, sp, &BR(m, k, B_LIDAR0));
     const Rect hull = hull_rect(h, b->x[X_N], b->x[X_E], cp, sp);
-    BR(m, k, B_CLEARANCE) = b->collided ? 0.0 : hull_clearance(m, &hull);
+    BR(m, k, B_CLEARANCE) = b->collided ? 0.0 : hull_clearance(m, b, &hull);
     BR(m, k, B_ETA_WAVE) = b->eta_wave;
     BR(m, k, B_HS) = b->hs;
     BR(m, k, B_WAVE_DIR) = ssa(RP(m, R_WAVES_DIR) + b->dir_dev);
@@ -772,12 +782,14 @@ static void reset_boat(AqModel *m, int k, double t) {
     reset_current(m, b, seed);
     b->gps_k = 0;
     b->episode_seen = BI(m, k, BI_EPISODE);
+    b->circle_mask = (uint32_t)BI(m, k, BI_CIRCLE_MASK);
+    b->box_mask = (uint32_t)BI(m, k, BI_BOX_MASK);
     sea_init(m, b);
     sea_refresh(m, b);
     const double cp = cos(b->x[X_PSI]), sp = sin(b->x[X_PSI]);
     wave_load(m, b, 0.0, b->x[X_N], b->x[X_E], cp, sp);
     const Rect hull = hull_rect(&m->hull, b->x[X_N], b->x[X_E], cp, sp);
-    b->collided = hull_collides(m, &hull);
+    b->collided = hull_collides(m, b, &hull);
     write_outputs(m, k, 0.0);
 }
 
@@ -809,7 +821,7 @@ int aq_do_step(AqModel *m, double t, double h_comm, AqMessage *msg) {
                 rk4(h, b->x, nc, b->tau_wave, vcn, vce, dt);
                 const double cp = cos(b->x[X_PSI]), sp = sin(b->x[X_PSI]);
                 const Rect hull = hull_rect(h, b->x[X_N], b->x[X_E], cp, sp);
-                if (hull_collides(m, &hull)) {
+                if (hull_collides(m, b, &hull)) {
                     b->collided = 1;
                     for (int i = X_U; i < NX; ++i) b->x[i] = 0.0;
                     break;

@@ -63,6 +63,7 @@ typedef struct {
     int64_t gps_k;         /* index of the next GPS fix */
     int collided;
     int32_t episode_seen;
+    uint32_t circle_mask, box_mask; /* obstacles present for this boat, bit i = obstacle i */
     AqRng rng_sea, rng_sensor;
     AqSea sea;
 } AqBoat;

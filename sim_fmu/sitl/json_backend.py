@@ -100,6 +100,7 @@ class JsonBackend:
         if self.fmu is not None:
             self.fmu.close()
         self.rate = rate
+        self.scenario.require_fixed_layout("the ArduPilot JSON backend")
         self.fmu = BatchFmu.open(1, self.scenario.fmu_parameters(), step_size_s=1.0 / rate)
         st = self.scenario.start
         n, e, h = st.poses[0] if st.poses else (0.0, 0.0, 0.0)

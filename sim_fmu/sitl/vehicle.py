@@ -64,6 +64,7 @@ class Vehicle:
 
     def __init__(self, scenario: Scenario, params: ParamStore, seed: int, start: tuple[float, float, float],
                  faults: Faults | None = None):
+        scenario.require_fixed_layout("the SITL")
         self.scenario = scenario
         self.params = params
         self.faults = faults if faults is not None else scenario.faults

@@ -19,7 +19,7 @@ from sim_fmu.scenario import ScenarioError, load_scenario
     ({"waves.Hs": 0.9}, r"waves\.Hs = 0\.9 lies outside its drift bounds"),
     ({"arena.northMax": -30.0}, r"arena\.northMax = -30 leaves an arena less than 5 m long"),
     ({"solver.step": math.nan}, r"solver\.step = nan is not a finite number"),
-    ({"nCircles": 99}, r"nCircles = 99 is out of range; use a value in \[0, 24\]"),
+    ({"nCircles": 99}, r"nCircles = 99 is out of range; use a value in \[0, 32\]"),
 ])
 def test_invalid_parameters_fail_initialization_with_the_name(params, pattern):
     with pytest.raises(FmuError, match=pattern) as info:
@@ -101,5 +101,5 @@ def test_malformed_scenarios_are_reported_with_file_key_and_fix(tmp_path, text, 
 
 
 def test_unknown_scenario_names_list_the_shipped_ones():
-    with pytest.raises(ScenarioError, match=r"shipped scenarios are \['evaluation', 'test', 'training'\]"):
+    with pytest.raises(ScenarioError, match=r"shipped scenarios are \['evaluation', 'test', 'training', 'varied'\]"):
         load_scenario("trainig")

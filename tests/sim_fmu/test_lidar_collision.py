@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim_fmu.contract import RAY_ANGLES_DEG
-from sim_fmu.fmu import LIDAR_FIELDS
+from sim_fmu.fmu import LIDAR_FIELDS, ResetRequest
 from tests.conftest import CALM, col, place
 
 RANGE = 10.0
@@ -161,3 +161,24 @@ def test_gps_and_compass_report_the_pose(open_fmu):
         fmu.step()
         times.append(col(fmu, "gpsFixTime")[0])
     assert sorted(set(times)) == pytest.approx([0.0, 0.5, 1.0])  # a fix every 0.5 s at 2 Hz
+
+
+def test_a_boat_sees_and_hits_only_the_obstacles_of_its_masks(open_fmu):
+    """Boat 0 has the whole pool; boat 1's masks (taken at its reset) drop circle 0 and box 1."""
+    p = arena(nCircles=2, nBoxes=2) | {
+        "circle[0].north": 5.0, "circle[0].east": 0.0, "circle[0].radius": 1.0,    # dead ahead
+        "circle[1].north": 0.0, "circle[1].east": -5.0, "circle[1].radius": 1.0,   # to port
+        "box[0].north": 0.0, "box[0].east": 6.0, "box[0].halfLength": 1.0, "box[0].halfWidth": 1.0,
+        "box[1].north": -0.8, "box[1].east": 0.0, "box[1].halfLength": 0.3, "box[1].halfWidth": 0.3}  # under the stern
+    fmu = open_fmu(2, p)
+    fmu.request_resets([ResetRequest(0, 0.0, 0.0, 0.0, 1), ResetRequest(1, 0.0, 0.0, 0.0, 2, 0b10, 0b01)])
+    fmu.step()
+    got, clear = lidar(fmu), col(fmu, "clearance")
+    assert clear[0] == 0.0  # box 1 overlaps boat 0's hull: collided at its reset
+    assert got[1, 7] == RANGE and got[0, 7] == pytest.approx(4.0)   # circle 0 absent for boat 1
+    assert got[1, 0] == pytest.approx(4.0) and got[1, 14] == pytest.approx(5.0)  # circle 1 and box 0 present
+    assert clear[1] == pytest.approx(5.0 - 1.0 - 0.54)  # nearest present obstacle: the beam to circle 1
+    fmu.inputs[:] = 1.0
+    for _ in range(40):
+        fmu.step()
+    assert col(fmu, "north")[1] > 8.0 and col(fmu, "clearance")[1] > 0.0  # sailed through absent circle 0

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from sim_fmu.scenario import TargetMode, load_scenario
+from sim_fmu.scenario import ScenarioError, TargetMode, load_scenario
 
 
-@pytest.mark.parametrize("name", ["training", "evaluation", "test"])
+@pytest.mark.parametrize("name", ["training", "evaluation", "test", "varied"])
 def test_shipped_scenarios_load(name):
     sc = load_scenario(name)
     assert sc.name == name and (sc.circles or sc.boxes)
@@ -50,3 +52,77 @@ def test_fmu_parameters_cover_every_obstacle():
     p = sc.fmu_parameters()
     assert p["nCircles"] == len(sc.circles) and p["nBoxes"] == len(sc.boxes)
     assert p[f"circle[{len(sc.circles) - 1}].radius"] == sc.circles[-1].radius_m
+
+
+# ------------------------------------------------------------------ random layouts
+def _varied(tmp_path, extra: str = "", presence: float = 0.4) -> Path:
+    path = tmp_path / "varied.toml"
+    path.write_text(f"""
+[[circle]]
+north_m = 0.0
+east_m = 0.0
+radius_m = 2.0
+[random_layout]
+circles = 10
+boxes = 5
+presence = {presence}
+{extra}
+""")
+    return path
+
+
+def test_a_random_layout_draws_its_pool_once_from_its_seed(tmp_path):
+    a, b = load_scenario(_varied(tmp_path)), load_scenario(_varied(tmp_path))
+    assert len(a.pool_circles) == 11 and len(a.pool_boxes) == 5
+    assert a.pool_circles[0] == a.circles[0]  # the listed obstacles come first
+    assert a.pool_circles == b.pool_circles and a.pool_boxes == b.pool_boxes
+    other = load_scenario(_varied(tmp_path, "seed = 7"))
+    assert other.pool_circles[1:] != a.pool_circles[1:]
+    assert all(1.0 <= c.radius_m <= 2.5 for c in a.pool_circles[1:])
+    p = a.fmu_parameters()
+    assert p["nCircles"] == 11 and p["nBoxes"] == 5 and p["box[4].halfWidth"] == a.pool_boxes[4].half_width_m
+
+
+def test_each_obstacle_is_present_with_the_stated_probability(tmp_path):
+    sc = load_scenario(_varied(tmp_path, presence=0.3))
+    rng = np.random.default_rng(0)
+    layouts = [sc.draw_layout(rng) for _ in range(4000)]
+    circles = np.array([[c >> i & 1 for i in range(11)] for c, _ in layouts])
+    boxes = np.array([[b >> i & 1 for i in range(5)] for _, b in layouts])
+    assert not (np.array([c for c, _ in layouts]) >> 11).any() and not (np.array([b for _, b in layouts]) >> 5).any()
+    assert np.abs(circles.mean(axis=0) - 0.3).max() < 0.04 and np.abs(boxes.mean(axis=0) - 0.3).max() < 0.04
+    # a fixed layout is the whole pool and draws nothing from the stream
+    fixed, rng = load_scenario("training"), np.random.default_rng(1)
+    assert fixed.draw_layout(rng) == (-1, -1) and rng.random() == np.random.default_rng(1).random()
+
+
+def test_points_sampled_in_a_drawn_layout_clear_its_obstacles_only(tmp_path):
+    sc = load_scenario(_varied(tmp_path, presence=0.5))
+    rng = np.random.default_rng(2)
+    inside_absent = 0
+    for _ in range(40):
+        layout = sc.draw_layout(rng)
+        raster = sc.layout_raster(layout)
+        pts = np.array([sc.sample_free_point(rng, 2.0, raster=raster) for _ in range(50)])
+        assert sc.point_clearance(pts[:, 0], pts[:, 1], layout).min() >= 2.0
+        inside_absent += int((sc.point_clearance(pts[:, 0], pts[:, 1]) < 2.0).sum())
+    assert inside_absent > 0  # absent obstacles leave their space to the boat
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("presence = 0.0", r"random_layout.presence = 0.0 must lie in \(0, 1\]"),
+    ("circles = -1", "must not be negative"),
+    ("circles = 40", "41 circles and 5 boxes .* at most 32 circles"),
+    ("circle_radius_m = [2.0, 1.0]", "the low end must not exceed the high end"),
+    ("box_half_width_m = [0.0, 1.0]", r"random_layout.box_half_width_m = \[0.0, 1.0\] must be positive"),
+    ("circle_radius_m = 1.0", r"must be a \[low, high\] pair"),
+])
+def test_bad_random_layouts_are_refused_with_the_key(tmp_path, extra, message):
+    text = _varied(tmp_path).read_text()
+    for key in ("presence", "circles", "circle_radius_m", "box_half_width_m"):
+        if extra.startswith(key + " "):
+            text = "\n".join(line for line in text.splitlines() if not line.startswith(key + " "))
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace("[random_layout]", "[random_layout]\n" + extra))
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(path)

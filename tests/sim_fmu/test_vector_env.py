@@ -103,3 +103,54 @@ def test_a_snapshot_taken_in_an_autoreset_step_continues_exactly():
     finally:
         a.close()
         b.close()
+
+
+def test_a_varied_scenario_gives_each_episode_its_own_layout_and_places_boat_and_target_clear_of_it():
+    sc = load_scenario("varied")
+    env = AquaticNavVectorEnv(4, sc)
+    try:
+        env.reset(seed=3)
+        task, o = env.task, env.task.fmu.out_index
+        seen, rng = set(), np.random.default_rng(0)
+        success = np.zeros(4, bool)
+        for _ in range(600):
+            layouts = task.layouts.copy()
+            _, _, term, trunc, info = env.step(rng.integers(0, 7, 4))
+            for k in np.flatnonzero(task.episode_steps == 0):  # autoreset step: a new episode began
+                layout = tuple(task.layouts[k])
+                if success[k]:  # sailing on from the reached target: same pose, same layout
+                    assert layout == tuple(layouts[k])
+                else:
+                    seen.add(layout)
+                    n, e = task.fmu.outputs[k, o["north"]], task.fmu.outputs[k, o["east"]]
+                    assert sc.point_clearance(np.array([n]), np.array([e]), layout)[0] >= sc.start.clearance_m - 1e-6
+                tn, te = task.targets[k]
+                assert sc.point_clearance(np.array([tn]), np.array([te]), layout)[0] >= sc.targets.clearance_m
+            success = info["is_success"].copy()
+        assert len(seen) >= 8
+        # the layout is part of the snapshot
+        twin = AquaticNavVectorEnv(4, sc)
+        try:
+            twin.reset(seed=99)
+            twin.set_state(env.get_state())
+            assert np.array_equal(twin.task.layouts, task.layouts)
+            acts = rng.integers(0, 7, (50, 4))
+            for a in acts:
+                assert np.array_equal(env.step(a)[0], twin.step(a)[0])
+        finally:
+            twin.close()
+    finally:
+        env.close()
+
+
+def test_a_snapshot_without_layouts_restores_the_whole_pool():
+    env = AquaticNavVectorEnv(2, "training")
+    try:
+        env.reset(seed=0)
+        state = env.get_state()
+        del state["task"]["layouts"]  # a checkpoint written before random layouts
+        env.task.layouts[:] = 5
+        env.set_state(state)
+        assert (env.task.layouts == -1).all()
+    finally:
+        env.close()

@@ -20,6 +20,7 @@ from .conftest import free_udp_port
     (["--param", "WP_RADIUS=-1"], "WP_RADIUS = -1.0 is outside"),
     (["--loss", "1.5"], "packet_loss = 1.5"),
     (["--mavlink", "nonsense:foo"], "nonsense:foo"),
+    (["--scenario", "varied"], "draws a new obstacle layout every episode"),
 ])
 def test_bad_arguments_exit_2_with_a_message(argv, message, capsys, tmp_path):
     assert main(["sitl", "--duration", "1", "--tlog", str(tmp_path / "x.tlog"), *argv]) == 2
