@@ -158,7 +158,7 @@ def _cmd_bench_sitl(args: argparse.Namespace) -> int:
 def _cmd_bench_runtime(args: argparse.Namespace) -> int:
     from runtime.bench import run_runtime_bench, table
 
-    print(table(run_runtime_bench(args.cycles, args.verify_timeout)))
+    print(table(run_runtime_bench(args.cycles, args.verify_timeout, Path(args.policy) if args.policy else None)))
     return 0
 
 
@@ -317,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     br = bsub.add_parser("runtime", help="daemon cycle latency (p50/p99/max, split) and memory vs a lock-step SITL")
     br.add_argument("--cycles", type=_positive_int, default=10_000, help="control cycles (default: 10000)")
     br.add_argument("--verify-timeout", type=float, default=20.0, help="seconds per property for the index")
+    br.add_argument("--policy", help="an ONNX policy with its index beside it (e.g. policies/discrete.onnx) "
+                                     "instead of the hand-written reference policy")
     br.set_defaults(func=_cmd_bench_runtime)
     bb = bsub.add_parser("backends", help="verification throughput (sub-boxes/s): local process pool against Ray")
     bb.add_argument("--max-depth", type=_positive_int, default=12, help="depth of the fixed tree (default: 12)")
@@ -373,7 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--run-by", help="the command that trained the runs (a benchmark), for the provenance")
     sh.add_argument("--candidates", choices=CANDIDATES, default="best-k",
                     help="best-k: every model in each run's best/ and its policy.onnx compete (default); "
-                         "policy: each run's policy.onnx alone")
+                         "policy: each run's policy.onnx alone; ensemble: all of them together, one feed-forward "
+                         "model whose output is the mean of theirs, verified as one")
     sh.add_argument("--verify-timeout", type=float, default=30.0,
                     help="seconds per property when the chosen model still needs its shield index (default: 30)")
     sh.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")

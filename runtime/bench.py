@@ -29,7 +29,9 @@ class BenchError(RuntimeError):
 PROPERTIES = Path(__file__).resolve().parents[1] / "shield" / "properties" / "paper_discrete.toml"
 
 
-def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> dict:
+def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0, policy: Path | None = None) -> dict:
+    """The daemon against a lock-step SITL; ``policy`` (with its index beside it as ``.shield``)
+    instead of the hand-written reference policy, verified here."""
     from pymavlink import mavutil
 
     from sim_fmu.geodesy import ned_to_geodetic
@@ -38,13 +40,19 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> d
 
     sc = load_scenario("evaluation")
     work = Path(tempfile.mkdtemp(prefix="aquashield-bench-runtime-"))
-    policy = write_reference_policy(work / "reference.onnx", True, distance_max_m=sc.distance_normaliser_m)
-    index = work / "reference.shield"
-    subprocess.run([sys.executable, "-m", "aquashield.cli", "verify", str(policy), str(PROPERTIES), "--index",
-                    str(index), "--timeout", str(verify_timeout_s), "--samples", "0"], check=False,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    if not index.exists():
-        raise BenchError(f"verification did not write {index}")
+    if policy is None:
+        policy = write_reference_policy(work / "reference.onnx", True, distance_max_m=sc.distance_normaliser_m)
+        index = work / "reference.shield"
+        subprocess.run([sys.executable, "-m", "aquashield.cli", "verify", str(policy), str(PROPERTIES), "--index",
+                        str(index), "--timeout", str(verify_timeout_s), "--samples", "0"], check=False,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        if not index.exists():
+            raise BenchError(f"verification did not write {index}")
+    else:
+        index = Path(policy).with_suffix(".shield")
+        if not index.is_file():
+            raise BenchError(f"{policy} has no shield index beside it ({index}); verify it with `aquashield verify "
+                             "... --index` or pass a shipped policy")
     o = sc.sensors
     tour = [list(ned_to_geodetic(n, e, o.origin_lat_deg, o.origin_lon_deg)) for n, e in sc.targets.points]
     (work / "mission.json").write_text(json.dumps({"targets": tour * 50}))
@@ -89,7 +97,8 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> d
                 p.wait(timeout=10)
         gcs.close()
     s = json.loads((work / "logs" / "summary.json").read_text())
-    return {"cycles": s["control_cycles"], "wall_s": wall, "latency_ms": s["latency_ms"], "rss_mb": s["rss_mb"],
+    return {"policy": str(policy) if policy.parent != work else "reference policy",
+            "cycles": s["control_cycles"], "wall_s": wall, "latency_ms": s["latency_ms"], "rss_mb": s["rss_mb"],
             "peak_rss_mb": peak, "torch_imported": s["torch_imported"], "deadline_misses": s["deadline_misses"],
             "interventions": s["interventions"], "targets_reached": s["targets_reached"],
             "failsafe_cycles": s["failsafe_cycles"]}
@@ -97,7 +106,7 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0) -> d
 
 def table(r: dict) -> str:
     lines = [f"runtime daemon (its own process), {r['cycles']} lock-step control cycles in {r['wall_s']:.1f} s "
-             f"(reference policy + shield index, evaluation scenario)",
+             f"({r['policy']} + shield index, evaluation scenario)",
              "  latency (ms, sensor packet arrival -> motor command sent):",
              "    part      p50      p99      max"]
     for name, v in r["latency_ms"].items():

@@ -3,7 +3,9 @@
 The candidates are the best-k models of each run (an ``aquashield train`` output folder:
 its ``policy.onnx``, verified, with shield index and report, and the other models in
 ``best/``, the ones with the highest training success rate, as the paper selects them), or
-with ``candidates="policy"`` each run's ``policy.onnx`` alone. Every candidate flies the
+with ``candidates="policy"`` each run's ``policy.onnx`` alone; with ``candidates="ensemble"``
+all of the runs' best-k models together form one model whose output is the mean of theirs
+(:mod:`training.ensemble`), which is verified and tested like a single one. Every candidate flies the
 evaluation scenario's fixed targets through the runtime's policy code; the one that reaches
 the most is chosen (ties: the higher training success rate), as the paper selects a policy
 on hand-designed targets rather than on the training curve. A chosen model other than the
@@ -25,10 +27,13 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 NAMES = ("discrete", "continuous")
 """Shipped policy names: a value-based run fills ``discrete``, a policy-gradient run ``continuous``."""
-CANDIDATES = ("best-k", "policy")
-"""Which models of each run compete: its best-k models (``policy.onnx`` among them) or ``policy.onnx`` alone."""
+CANDIDATES = ("best-k", "policy", "ensemble")
+"""Which models of each run compete: its best-k models (``policy.onnx`` among them) or ``policy.onnx`` alone;
+or, ``ensemble``, none competes: every best-k model of every run joins one averaging ensemble."""
 
 
 class ShipError(ValueError):
@@ -112,6 +117,8 @@ def ship(cfg: ShipConfig, log=print) -> dict:
     if cfg.verify_timeout_s <= 0:
         raise ShipError(f"verify timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     summaries = [_candidate(r, cfg.name) for r in cfg.runs]
+    if cfg.candidates == "ensemble":
+        return _ship_ensemble(cfg, summaries, log)
     scored = []
     for run, summary in zip(cfg.runs, summaries, strict=True):
         for model in _models(run, cfg.candidates):
@@ -143,15 +150,107 @@ def ship(cfg: ShipConfig, log=print) -> dict:
                                          cfg.verify_timeout_s, cfg.workers, index, report)
             verified_by = (f"aquashield ship: training.train.verify_policy, {cfg.verify_timeout_s:g} s per property, "
                            f"the state bounded over the {run_scenario(summary)!r} scenario's episode")
-        test = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed)
-        shielded = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed, shield=index)
-        log(f"test scenario: {test['reached']}/{cfg.test_episodes} targets unshielded, {shielded['reached']} shielded "
-            f"({shielded['interventions']} interventions)")
+        test, shielded = _test_both(cfg, model, index, log)
         prov = _provenance(cfg, scored, chosen, test, shielded, sha, verification, verified_by)
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return prov
+
+
+def _test_both(cfg: ShipConfig, model: Path, index: Path, log) -> tuple[dict, dict]:
+    from aquashield.evaluate import evaluate_policy
+
+    test = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed)
+    shielded = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed, shield=index)
+    log(f"test scenario: {test['reached']}/{cfg.test_episodes} targets unshielded, {shielded['reached']} shielded "
+        f"({shielded['interventions']} interventions)")
+    return test, shielded
+
+
+def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
+    """Every best-k model of every run averaged into one, verified, tested and installed."""
+    import onnx
+
+    from aquashield.evaluate import evaluate_policy
+    from training.ensemble import EnsembleError, average_models
+    from training.train import verify_policy
+
+    members, seen = [], set()
+    for run in cfg.runs:
+        for m in _models(run, "best-k"):
+            if (data := m.read_bytes()) not in seen:
+                seen.add(data)
+                members.append(m)
+    cfg.dest.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{cfg.name}.", dir=cfg.dest))
+    try:
+        try:
+            ensemble = average_models(members)
+        except EnsembleError as e:
+            raise ShipError(str(e)) from None
+        model = stage / "ensemble.onnx"
+        onnx.save(ensemble, str(model))
+        log(f"ensemble of {len(members)} models of {len(cfg.runs)} runs ({model.stat().st_size / 1e6:.1f} MB)")
+        ev = evaluate_policy(model, "evaluation", cfg.eval_episodes, cfg.seed)
+        index, report = stage / "verified.shield", stage / "verified_report"
+        scenarios = {run_scenario(s) for s in summaries}
+        verification = verify_policy(model, cfg.name == "discrete", sorted(scenarios)[0], cfg.verify_timeout_s,
+                                     cfg.workers, index, report)
+        test, shielded = _test_both(cfg, model, index, log)
+        sha = hashlib.sha256(model.read_bytes()).hexdigest()
+        listing = json.loads({p.key: p.value for p in ensemble.metadata_props}["aquashield.ensemble"])
+        by_run = dict(zip(cfg.runs, summaries, strict=True))
+        for entry, m in zip(listing, members, strict=True):
+            run = m.parent if m.name == "policy.onnx" else m.parents[1]
+            entry["command"] = train_command(run, by_run[run])
+        algos = sorted({s["algo"] for s in summaries})
+        prov = {
+            "command": " ; ".join(train_command(r, s) for r, s in by_run.items()),
+            **({"run_by": cfg.run_by} if cfg.run_by else {}),
+            "commit": " ".join(sorted({s["commit"] for s in summaries})),
+            "algorithm": algos[0] if len(algos) == 1 else "+".join(algos),
+            "architecture": summaries[0]["arch"],
+            "seed": ",".join(str(s["seed"]) for s in summaries),
+            "episodes": sum(s["episodes"] for s in summaries),
+            "steps": sum(s["steps"] for s in summaries),
+            "wall_clock_s": round(sum(s["wall_s"] for s in summaries), 1),
+            "training_success_rate": round(float(np.mean([float(e.get("success_rate", "nan")) for e in listing])), 4),
+            "model": f"ensemble of {len(members)} models of {len(cfg.runs)} runs",
+            "selected_as": ("the mean of the outputs of every best-k model (policy.onnx among them) of the runs, "
+                            "one feed-forward model (training.ensemble.average_models)"),
+            "selected_by": "aquashield ship " + " ".join(
+                [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates,
+                 "--verify-timeout", f"{cfg.verify_timeout_s:g}"]),
+            "members": listing,
+            "evaluation_scenario_targets": {
+                "reached": ev["reached"], "episodes": cfg.eval_episodes,
+                "how": (f"aquashield.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, "
+                        f"seed={cfg.seed})")},
+            **_test_records(cfg, test, shielded),
+            "onnx_sha256": sha,
+            "verification": verification,
+            "verified_by": (f"aquashield ship: training.train.verify_policy, {cfg.verify_timeout_s:g} s per property"),
+        }
+        _install(stage, model, index, report, cfg.dest, cfg.name, prov)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return prov
+
+
+def _test_records(cfg: ShipConfig, test: dict, shielded: dict) -> dict:
+    return {
+        "test_scenario_targets_unshielded_env": {
+            **{k: v for k, v in test.items() if k != "steps"},
+            "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}): "
+                    "AquaticNavEnv, the ONNX policy through runtime.policy.Policy")},
+        "test_scenario_targets_shielded_env": {
+            **{k: v for k, v in shielded.items() if k != "steps"},
+            "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}, "
+                    "shield=index): every decision through runtime.guard.ShieldGuard; each episode also flown "
+                    "unshielded from the same snapshot (unshielded_paired, shield_caused_collisions, "
+                    "shield_prevented_collisions)")},
+    }
 
 
 def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict, shielded: dict, sha: str,
@@ -181,16 +280,7 @@ def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict,
             "reached": reached, "episodes": cfg.eval_episodes,
             "candidates": {str(s[2]): s[0] for s in scored},
             "how": f"aquashield.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, seed={cfg.seed})"},
-        "test_scenario_targets_unshielded_env": {
-            **{k: v for k, v in test.items() if k != "steps"},
-            "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}): "
-                    "AquaticNavEnv, the ONNX policy through runtime.policy.Policy")},
-        "test_scenario_targets_shielded_env": {
-            **{k: v for k, v in shielded.items() if k != "steps"},
-            "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}, "
-                    "shield=index): every decision through runtime.guard.ShieldGuard; each episode also flown "
-                    "unshielded from the same snapshot (unshielded_paired, shield_caused_collisions, "
-                    "shield_prevented_collisions)")},
+        **_test_records(cfg, test, shielded),
         "onnx_sha256": sha,
         "verification": verification,
         "verified_by": verified_by,

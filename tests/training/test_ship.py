@@ -10,6 +10,8 @@ import sys
 from pathlib import Path
 from unittest.mock import ANY
 
+import numpy as np
+import onnxruntime as ort
 import pytest
 
 from aquashield.evaluate import evaluate_policy
@@ -101,6 +103,26 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
     trained = json.loads((run / "summary.json").read_text())["verification"]
     assert {v["property"] for v in prov["verification"]} == {v["property"] for v in trained}
     assert (tmp_path / "discrete_report" / "report.md").read_text() != (run / "report" / "report.md").read_text()
+
+
+def test_an_ensemble_of_every_best_k_model_is_verified_tested_and_installed(runs, tmp_path):
+    candidates, _ = runs
+    prov = ship(ShipConfig(candidates, "discrete", tmp_path, eval_episodes=2, test_episodes=3, candidates="ensemble",
+                           verify_timeout_s=1.0, workers=1), log=lambda _m: None)
+    members = [m for r in candidates for m in _models(r)]
+    assert [e["model"] for e in prov["members"]] == [str(m) for m in members]
+    assert all(e["command"].startswith("aquashield train --algo per") for e in prov["members"])
+    installed = tmp_path / "discrete.onnx"
+    sha = hashlib.sha256(installed.read_bytes()).hexdigest()
+    assert prov["onnx_sha256"] == sha and prov["algorithm"] == "per" and prov["seed"] == "0,1"
+    load_index(tmp_path / "discrete.shield", sha)  # verified as the ensemble, not as a member
+    x = np.random.default_rng(0).random((20, 17)).astype(np.float32)
+    q = [ort.InferenceSession(str(m)).run(None, {"obs": x})[0] for m in (installed, *members)]
+    assert np.allclose(q[0], np.mean(q[1:], axis=0), atol=1e-5)
+    test = evaluate_policy(installed, "test", 3, 0)
+    assert prov["test_scenario_targets_unshielded_env"]["reached"] == test["reached"]
+    assert json.loads((tmp_path / "discrete.provenance.json").read_text()) == prov
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
 def test_unusable_runs_are_refused_with_the_fix(runs, tmp_path):
