@@ -172,9 +172,10 @@ def _cmd_bench_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_backends(args: argparse.Namespace) -> int:
-    from shield.bench_backends import run
+    from shield.bench_backends import POLICY, run
 
-    print(run(args.max_depth, args.rounds, args.workers, prop=args.property, address=args.ray_address))
+    policy = Path(args.policy) if args.policy else POLICY
+    print(run(args.max_depth, args.rounds, args.workers, policy=policy, prop=args.property, address=args.ray_address))
     return 0
 
 
@@ -325,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     bb.add_argument("--rounds", type=_positive_int, default=3, help="interleaved rounds, medians reported (default: 3)")
     bb.add_argument("--workers", type=_positive_int, default=2, help="processes, batches per round (default: 2)")
     bb.add_argument("--property", type=_non_negative_int, default=0, help="paper_discrete property (default: 0)")
+    bb.add_argument("--policy", help="discrete ONNX policy to verify (default: the shipped policies/discrete.onnx)")
     bb.add_argument("--ray-address", default=None, help="Ray cluster to join; default: a local Ray instance")
     bb.set_defaults(func=_cmd_bench_backends)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
