@@ -53,6 +53,9 @@ def _layers(path: Path) -> tuple[onnx.ModelProto, list[tuple]]:
             at = {a.name: helper.get_attribute_value(a) for a in node.attribute}
             if at.get("transA", 0) or at.get("alpha", 1.0) != 1.0 or at.get("beta", 1.0) != 1.0 or len(node.input) != 3:
                 raise EnsembleError(f"{path}: Gemm {node.name} has attributes {at}; expected y = x W^T + b")
+            if node.input[1] not in weights or node.input[2] not in weights:
+                raise EnsembleError(f"{path}: Gemm {node.name} takes its weights from another node; expected "
+                                    "constant weights")
             w = weights[node.input[1]].astype(np.float64)
             chain.append(("Gemm", w if at.get("transB", 0) else w.T, weights[node.input[2]].astype(np.float64)))
         elif node.op_type in ACTIVATIONS:
@@ -61,6 +64,9 @@ def _layers(path: Path) -> tuple[onnx.ModelProto, list[tuple]]:
             raise EnsembleError(f"{path}: operator {node.op_type} is not a Gemm or an elementwise activation "
                                 f"({', '.join(ACTIVATIONS)}); only feed-forward policies form an ensemble")
         x = node.output[0]
+    if len(g.output) != 1 or x != g.output[0].name:
+        raise EnsembleError(f"{path}: the chain ends in {x!r}, the model's outputs are "
+                            f"{[o.name for o in g.output]}; expected one output at the end of the chain")
     if sum(op[0] == "Gemm" for op in chain) < 2 or chain[-1][0] != "Gemm":
         raise EnsembleError(f"{path}: layers {[op[0] for op in chain]}; an ensemble needs a hidden layer and an "
                             "affine last layer (the mean of the members' outputs is taken there)")
