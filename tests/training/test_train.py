@@ -82,6 +82,16 @@ def test_resume_after_a_kill_continues_exactly(tmp_path, algo, arch):
     assert all(np.array_equal(arrays(x), arrays(y)) for x, y in zip(a, b, strict=True))
 
 
+def test_a_run_on_random_layouts_resumes_exactly(tmp_path):
+    """The varied scenario draws a layout per episode: the checkpoint carries each boat's
+    masks and random stream, so a resumed run meets the same layouts, targets and returns."""
+    whole = train(_cfg(Algo.RAINBOW, tmp_path / "whole", episodes=16, scenario="varied"))
+    train(_cfg(Algo.RAINBOW, tmp_path / "cut", episodes=8, scenario="varied"))
+    resumed = train(replace(_cfg(Algo.RAINBOW, tmp_path / "cut", episodes=16, scenario="varied"), resume=True))
+    assert resumed["steps"] == whole["steps"] and resumed["scenario"] == "varied"
+    assert _rows(tmp_path / "whole" / "metrics.csv") == _rows(tmp_path / "cut" / "metrics.csv")
+
+
 def test_a_used_folder_and_a_foreign_checkpoint_are_refused(tmp_path):
     train(_cfg(Algo.RAINBOW, tmp_path / "run", episodes=8))
     with pytest.raises(TrainError, match="pass --resume"):
