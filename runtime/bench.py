@@ -40,6 +40,7 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0, poli
 
     sc = load_scenario("evaluation")
     work = Path(tempfile.mkdtemp(prefix="aquashield-bench-runtime-"))
+    label = str(policy) if policy is not None else "reference policy"
     if policy is None:
         policy = write_reference_policy(work / "reference.onnx", True, distance_max_m=sc.distance_normaliser_m)
         index = work / "reference.shield"
@@ -97,9 +98,9 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0, poli
                 p.wait(timeout=10)
         gcs.close()
     s = json.loads((work / "logs" / "summary.json").read_text())
-    return {"policy": str(policy) if policy.parent != work else "reference policy",
-            "cycles": s["control_cycles"], "wall_s": wall, "latency_ms": s["latency_ms"], "rss_mb": s["rss_mb"],
-            "peak_rss_mb": peak, "torch_imported": s["torch_imported"], "deadline_misses": s["deadline_misses"],
+    return {"policy": label, "cycles": s["control_cycles"], "wall_s": wall, "latency_ms": s["latency_ms"],
+            "rss_mb": s["rss_mb"], "peak_rss_mb": peak, "torch_imported": s["torch_imported"],
+            "deadline_misses": s["deadline_misses"],
             "interventions": s["interventions"], "targets_reached": s["targets_reached"],
             "failsafe_cycles": s["failsafe_cycles"]}
 

@@ -86,6 +86,11 @@ def _finish(fig, ax, path: str | Path, title: str, legend: dict[str, str], ncol:
         ax.plot([], [], color=col, lw=2, label=name)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=ncol, fontsize=8, frameon=False)
     ax.set_title(title, fontsize=10, pad=22, loc="left")
+    return _save(fig, path)
+
+
+def _save(fig, path: str | Path) -> Path:
+    """Writes the figure as a PNG, atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
@@ -123,11 +128,7 @@ def plot_layouts(path: str | Path, scenario: Scenario, layouts: Sequence[tuple[i
         ax.set_xlabel("")
         ax.set_ylabel("")
     fig.suptitle(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
+    return _save(fig, path)
 
 
 SHIELD_COLOURS = {"policy": "#2a9d8f", "shield in force": "#e9c46a", "shield replaced": "#d62828",
