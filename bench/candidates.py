@@ -18,16 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.evaluate import evaluate_policy
-
-
-def models(run: Path) -> list[Path]:
-    """The run's distinct candidate models, ``policy.onnx`` first."""
-    seen, out = set(), []
-    for m in [run / "policy.onnx", *sorted((run / "best").glob("*.onnx"))]:
-        if m.is_file() and (data := m.read_bytes()) not in seen:
-            seen.add(data)
-            out.append(m)
-    return out
+from training.ship import candidate_models
 
 
 def _run(args: tuple[str, str, int]) -> tuple[str, dict]:
@@ -53,7 +44,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
-    jobs = [(str(m), a.scenario, a.episodes) for _, runs in a.groups for r in runs for m in models(r)]
+    jobs = [(str(m), a.scenario, a.episodes) for _, runs in a.groups for r in runs for m in candidate_models(r)]
     with ProcessPoolExecutor(a.workers) as pool:
         results = dict(pool.map(_run, jobs))
     print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes (seed 0), unshielded.\n")
@@ -62,7 +53,7 @@ def main() -> None:
     for label, runs in a.groups:
         every = []
         for r in runs:
-            rates = [100 * results[str(m)]["success_rate"] for m in models(r)]
+            rates = [100 * results[str(m)]["success_rate"] for m in candidate_models(r)]
             every += rates
             print(f"| {label} | {r.name} | {len(rates)} | {', '.join(f'{x:.1f}' for x in rates)} | "
                   f"{np.mean(rates):.1f} % |")

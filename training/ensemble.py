@@ -78,15 +78,14 @@ def average_models(paths: list[Path]) -> onnx.ModelProto:
     if len(paths) < 2:
         raise EnsembleError(f"an ensemble needs at least 2 members, got {len(paths)}")
     members = [_layers(Path(p)) for p in paths]
+    metas = [{q.key: q.value for q in m.metadata_props} for m, _ in members]
+    shapes = [[(op[0], op[1].shape) if op[0] == "Gemm" else op for op in chain] for _, chain in members]
     first, chain0 = members[0]
-    meta0 = {p.key: p.value for p in first.metadata_props}
-    shape0 = [(op[0], op[1].shape) if op[0] == "Gemm" else op for op in chain0]
-    for path, (model, chain) in zip(paths[1:], members[1:], strict=True):
-        shape = [(op[0], op[1].shape) if op[0] == "Gemm" else op for op in chain]
+    meta0, shape0 = metas[0], shapes[0]
+    for path, meta, shape in zip(paths[1:], metas[1:], shapes[1:], strict=True):
         if shape != shape0:
             raise EnsembleError(f"{path} has layers {shape}, {paths[0]} has {shape0}; members must share one "
                                 "network structure")
-        meta = {p.key: p.value for p in model.metadata_props}
         differ = [k for k in CONTRACT_KEYS if meta.get(k) != meta0.get(k)]
         if differ:
             raise EnsembleError(f"{path} differs from {paths[0]} in {', '.join(differ)}; members must share the "
@@ -120,10 +119,10 @@ def average_models(paths: list[Path]) -> onnx.ModelProto:
     model = helper.make_model(graph, opset_imports=list(first.opset_import))
     model.ir_version = first.ir_version
     listing = [{"model": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest(),
-                **{k.removeprefix("aquashield."): v for k, v in {q.key: q.value for q in m.metadata_props}.items()
+                **{k.removeprefix("aquashield."): v for k, v in meta.items()
                    if k in ("aquashield.algorithm", "aquashield.seed", "aquashield.episode", "aquashield.commit",
                             "aquashield.success_rate")}}
-               for p, (m, _) in zip(paths, members, strict=True)]
+               for p, meta in zip(paths, metas, strict=True)]
     helper.set_model_props(model, meta0 | {"aquashield.ensemble": json.dumps(listing)})
     onnx.checker.check_model(model)
     return model

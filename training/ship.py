@@ -94,7 +94,7 @@ def train_command(run: Path, summary: dict) -> str:
             + f" --out {run}")
 
 
-def _models(run: Path, candidates: str) -> list[Path]:
+def candidate_models(run: Path, candidates: str = "best-k") -> list[Path]:
     """The run's competing models: ``policy.onnx`` first, then the best-k models that differ from it."""
     policy = run / "policy.onnx"
     if candidates == "policy":
@@ -121,7 +121,7 @@ def ship(cfg: ShipConfig, log=print) -> dict:
         return _ship_ensemble(cfg, summaries, log)
     scored = []
     for run, summary in zip(cfg.runs, summaries, strict=True):
-        for model in _models(run, cfg.candidates):
+        for model in candidate_models(run, cfg.candidates):
             pol = Policy(model)
             if pol.discrete != (cfg.name == "discrete"):
                 raise ShipError(f"{model} is not a {cfg.name} policy")
@@ -176,12 +176,13 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
     from training.ensemble import EnsembleError, average_models
     from training.train import verify_policy
 
-    members, seen = [], set()
+    members, runs, seen = [], [], set()
     for run in cfg.runs:
-        for m in _models(run, "best-k"):
+        for m in candidate_models(run):
             if (data := m.read_bytes()) not in seen:
                 seen.add(data)
                 members.append(m)
+                runs.append(run)
     cfg.dest.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{cfg.name}.", dir=cfg.dest))
     try:
@@ -201,8 +202,7 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
         sha = hashlib.sha256(model.read_bytes()).hexdigest()
         listing = json.loads({p.key: p.value for p in ensemble.metadata_props}["aquashield.ensemble"])
         by_run = dict(zip(cfg.runs, summaries, strict=True))
-        for entry, m in zip(listing, members, strict=True):
-            run = m.parent if m.name == "policy.onnx" else m.parents[1]
+        for entry, run in zip(listing, runs, strict=True):
             entry["command"] = train_command(run, by_run[run])
         algos = sorted({s["algo"] for s in summaries})
         prov = {
@@ -219,9 +219,7 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
             "model": f"ensemble of {len(members)} models of {len(cfg.runs)} runs",
             "selected_as": ("the mean of the outputs of every best-k model (policy.onnx among them) of the runs, "
                             "one feed-forward model (training.ensemble.average_models)"),
-            "selected_by": "aquashield ship " + " ".join(
-                [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates,
-                 "--verify-timeout", f"{cfg.verify_timeout_s:g}"]),
+            "selected_by": _ship_command(cfg),
             "members": listing,
             "evaluation_scenario_targets": {
                 "reached": ev["reached"], "episodes": cfg.eval_episodes,
@@ -236,6 +234,13 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return prov
+
+
+def _ship_command(cfg: ShipConfig) -> str:
+    """The ``aquashield ship`` command that makes this selection."""
+    return "aquashield ship " + " ".join(
+        [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates,
+         "--verify-timeout", f"{cfg.verify_timeout_s:g}"])
 
 
 def _test_records(cfg: ShipConfig, test: dict, shielded: dict) -> dict:
@@ -273,9 +278,7 @@ def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict,
         "model": str(model),
         "selected_as": (f"{which} (one of its best-k models by training success rate), chosen among {len(scored)} "
                         f"models of {n_runs} runs by targets reached on the evaluation scenario"),
-        "selected_by": "aquashield ship " + " ".join(
-            [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates,
-             "--verify-timeout", f"{cfg.verify_timeout_s:g}"]),
+        "selected_by": _ship_command(cfg),
         "evaluation_scenario_targets": {
             "reached": reached, "episodes": cfg.eval_episodes,
             "candidates": {str(s[2]): s[0] for s in scored},
