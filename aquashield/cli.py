@@ -132,6 +132,11 @@ def _cmd_ship(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from aquashield.evaluate import evaluate_policy
 
+    if args.shield:  # a wrong or damaged index is refused before the unshielded run, not after it
+        from runtime.policy import Policy
+        from shield.index import load_index
+
+        load_index(args.shield, Policy(args.policy).sha256)
     runs = [("unshielded", None)] + ([("shielded", args.shield)] if args.shield else [])
     for label, shield in runs:
         r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield,

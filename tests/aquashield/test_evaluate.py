@@ -69,3 +69,14 @@ def test_the_cli_prints_both_runs(capsys):
     assert "interventions in" in out[1]
     assert main(["evaluate", "--policy", str(POLICIES / "missing.onnx")]) == 2
     assert "missing.onnx" in capsys.readouterr().err
+
+
+def test_the_cli_refuses_a_bad_index_before_it_flies(capsys, tmp_path):
+    """The index is read before the unshielded run: nothing is printed but the reason."""
+    bad = tmp_path / "bad.shield"
+    bad.write_text("not an index")
+    for index in (bad, POLICIES / "continuous.shield"):
+        assert main(["evaluate", "--policy", str(POLICIES / "discrete.onnx"), "--shield", str(index),
+                     "--episodes", "2"]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and str(index) in err
