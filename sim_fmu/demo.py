@@ -45,6 +45,7 @@ class DemoSummary:
 def run_demo(out_dir: str | Path = "demo_output", scenario: str = "evaluation", episodes: int | None = None,
              seed: int = 0, progress: bool = True) -> DemoSummary:
     sc = load_scenario(scenario)
+    sc.require_fixed_layout("the tour (one arena plot for every episode)")
     if episodes is None:
         episodes = len(sc.targets.points) if sc.targets.mode is TargetMode.SEQUENCE else 10
     if episodes < 1:

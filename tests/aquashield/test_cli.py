@@ -43,6 +43,9 @@ def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
     out = run("tour", "--scenario", "nowhere", "--out", str(tmp_path))
     assert out.returncode == 2 and "no scenario named 'nowhere'" in out.stderr
     assert "Traceback" not in out.stderr
+    out = run("tour", "--scenario", "varied", "--out", str(tmp_path / "varied"))
+    assert out.returncode == 2 and "draws a new obstacle layout every episode" in out.stderr
+    assert not (tmp_path / "varied").exists()  # refused before anything is written
 
 
 def test_bench_sim_prints_all_four_figures_and_the_ratio():
