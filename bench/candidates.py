@@ -7,11 +7,16 @@ given as ``LABEL=RUN[,RUN...]``, for example runs trained on two scenarios:
 
     python bench/candidates.py fixed=runs/per_s0,runs/per_s1 varied=runs/dr_s0,runs/dr_s1 \\
         [--scenario test] [--episodes 300]
+
+With ``--ensemble K`` each group is instead one ensemble of the first K candidates of each of
+its runs (``policy.onnx`` first, then the best-k models by episode), as ``aquashield ship
+--candidates ensemble`` builds it from all of them, flown from every seed of ``--seeds``.
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -21,9 +26,9 @@ from aquashield.evaluate import evaluate_policy
 from training.ship import candidate_models
 
 
-def _run(args: tuple[str, str, int]) -> tuple[str, dict]:
-    model, scenario, episodes = args
-    return model, evaluate_policy(model, scenario, episodes, 0)
+def _run(args: tuple[str, str, int, int]) -> tuple[tuple[str, int], dict]:
+    model, scenario, episodes, seed = args
+    return (model, seed), evaluate_policy(model, scenario, episodes, seed)
 
 
 def parse_group(text: str) -> tuple[str, list[Path]]:
@@ -43,11 +48,26 @@ def main() -> None:
     ap.add_argument("--scenario", default="test")
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--ensemble", type=int, metavar="K",
+                    help="evaluate one ensemble per group, of the first K candidates of each run")
+    ap.add_argument("--seeds", default="0", help="comma-separated evaluation seeds (default: 0)")
     a = ap.parse_args()
-    jobs = [(str(m), a.scenario, a.episodes) for _, runs in a.groups for r in runs for m in candidate_models(r)]
+    seeds = [int(x) for x in a.seeds.split(",")]
+    if a.ensemble is not None:
+        if a.ensemble < 1:
+            ap.error(f"--ensemble {a.ensemble}: give the number of candidates per run, at least 1")
+        _ensembles(a, seeds)
+        return
+    jobs = [(str(m), a.scenario, a.episodes, s) for _, runs in a.groups for r in runs for m in candidate_models(r)
+            for s in seeds]
     with ProcessPoolExecutor(a.workers) as pool:
-        results = dict(pool.map(_run, jobs))
-    print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes (seed 0), unshielded.\n")
+        results = {}
+        for (m, _), r in pool.map(_run, jobs):
+            prev = results.setdefault(m, {"reached": 0, "episodes": 0})
+            prev["reached"] += r["reached"]
+            prev["episodes"] += r["episodes"]
+            prev["success_rate"] = prev["reached"] / prev["episodes"]
+    print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes (seeds {a.seeds}), unshielded.\n")
     print("| group | run | models | per model | mean |")
     print("|---|---|---:|---|---:|")
     for label, runs in a.groups:
@@ -59,6 +79,33 @@ def main() -> None:
                   f"{np.mean(rates):.1f} % |")
         print(f"| **{label}** | all | {len(every)} | {min(every):.1f} - {max(every):.1f} | "
               f"**{np.mean(every):.1f} %** |")
+
+
+def _ensembles(a: argparse.Namespace, seeds: list[int]) -> None:
+    import onnx
+
+    from training.ensemble import average_models
+
+    with tempfile.TemporaryDirectory() as tmp:
+        models, sizes = {}, {}
+        for label, runs in a.groups:
+            members = [m for r in runs for m in candidate_models(r)[:a.ensemble]]
+            if len(members) < 2:
+                raise SystemExit(f"group {label}: {len(members)} member; an ensemble needs at least 2")
+            models[label] = str(Path(tmp) / f"ensemble_{len(models)}.onnx")
+            onnx.save(average_models(members), models[label])
+            sizes[label] = len(members)
+        jobs = [(models[label], a.scenario, a.episodes, s) for label, _ in a.groups for s in seeds]
+        with ProcessPoolExecutor(a.workers) as pool:
+            results = dict(pool.map(_run, jobs))
+    print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes per seed, unshielded, by ensembles of "
+          f"the first {a.ensemble} candidates of each run.\n")
+    print(f"| group | members | per seed ({a.seeds}) | all |")
+    print("|---|---:|---|---:|")
+    for label, _ in a.groups:
+        per = [results[(models[label], s)]["reached"] for s in seeds]
+        print(f"| {label} | {sizes[label]} | {' / '.join(map(str, per))} | "
+              f"{100 * sum(per) / (a.episodes * len(seeds)):.1f} % |")
 
 
 if __name__ == "__main__":
