@@ -140,7 +140,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     runs = [("unshielded", None)] + ([("shielded", args.shield)] if args.shield else [])
     for label, shield in runs:
         r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield,
-                            progress=sys.stderr.isatty())
+                            progress=sys.stderr.isatty(), repair=args.shield_repair)
         line = (f"{label:>10}: {r['reached']}/{r['episodes']} targets ({100 * r['success_rate']:.1f} %), "
                 f"{r['collisions']} collisions, {r['timeouts']} time-outs")
         if shield:
@@ -400,6 +400,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scenario", default="test", help="scenario name or TOML (default: test, the unseen one)")
     ev.add_argument("--episodes", type=_positive_int, default=300, help="episodes (default: 300)")
     ev.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes (default: 0)")
+    from runtime.guard import REPAIRS  # numpy and the index reader: light beside the commands' own imports
+
+    ev.add_argument("--shield-repair", choices=REPAIRS, default="nearest",
+                    help="how the shield replaces a discrete policy's forbidden action: nearest, the allowed action "
+                         "whose motor command is nearest (the runtime's default); best-q, the allowed action of "
+                         "highest Q value")
     ev.set_defaults(func=_cmd_evaluate)
 
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",

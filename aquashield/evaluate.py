@@ -26,7 +26,7 @@ as one that came soon after an intervention."""
 
 
 def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test", episodes: int = 48, seed: int = 0,
-                    shield: str | Path | None = None, progress: bool = False) -> dict:
+                    shield: str | Path | None = None, progress: bool = False, repair: str = "nearest") -> dict:
     """Targets reached, collisions and time-outs over ``episodes`` episodes.
 
     With ``shield`` (the policy's index) every decision passes the runtime's
@@ -37,7 +37,9 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     run ended. The pairs say what the shield changed: ``shield_caused_collisions`` counts
     episodes whose shielded run collided while the unshielded one did not,
     ``shield_prevented_collisions`` the reverse, and ``unshielded_paired`` the unshielded
-    outcomes from the same starts. ``progress`` shows a progress bar over the episodes."""
+    outcomes from the same starts. ``repair`` is the guard's rule for a discrete policy's
+    forbidden action (:data:`runtime.guard.REPAIRS`). ``progress`` shows a progress bar over the
+    episodes."""
     from tqdm import tqdm
 
     from runtime.guard import ShieldGuard
@@ -49,7 +51,8 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     pol = Policy(policy)
     guard = None
     if shield is not None:
-        guard = ShieldGuard(load_index(shield, pol.sha256), pol.discrete, motor_range=pol.motor_range or (-1.0, 1.0))
+        guard = ShieldGuard(load_index(shield, pol.sha256), pol.discrete, motor_range=pol.motor_range or (-1.0, 1.0),
+                            motor_table=pol.motor_table, repair=repair)
     env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
                         motor_table=pol.motor_table)
     out: Counter = Counter()

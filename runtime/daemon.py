@@ -39,7 +39,7 @@ import numpy as np
 
 from aquashield.files import write_atomic
 from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
-from runtime.guard import ShieldGuard
+from runtime.guard import REPAIRS, ShieldGuard
 from runtime.link import RuntimeLink, load_signing_key, mavlink
 from runtime.policy import Policy
 from sim_fmu.contract import N_RAYS, build_observation, power_to_pwm, target_geometry
@@ -93,6 +93,9 @@ class RuntimeConfig:
     """Target distance normaliser; None = the policy's metadata, else 70.7 m (50 m arena diagonal)."""
     lidar_halfwidth: float = 0.0
     """Uncertainty of each normalised lidar entry in the shield's box."""
+    shield_repair: str = "nearest"
+    """How the shield replaces a discrete policy's forbidden action (``runtime.guard.REPAIRS``):
+    ``nearest`` the allowed action of nearest motor command, ``best-q`` the one of highest Q."""
     check_pairing: bool = True
     """Read MAV_GCS_SYSID at start-up and refuse to drive when it is not ``sysid``."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -134,6 +137,8 @@ class RuntimeConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r} must be a positive number of seconds/metres")
+        if self.shield_repair not in REPAIRS:
+            raise ValueError(f"shield_repair={self.shield_repair!r} must be one of {', '.join(REPAIRS)}")
         if not self.pwm_min < self.pwm_trim < self.pwm_max:
             raise ValueError(f"PWM table {self.pwm_min} < {self.pwm_trim} < {self.pwm_max} must increase")
 
@@ -212,8 +217,8 @@ class Daemon:
         self.guard = None
         if shield is not None:
             index = load_index(shield, self.policy.sha256)
-            self.guard = ShieldGuard(index, self.policy.discrete,
-                                     motor_range=self.policy.motor_range or (-1.0, 1.0))
+            self.guard = ShieldGuard(index, self.policy.discrete, motor_range=self.policy.motor_range or (-1.0, 1.0),
+                                     motor_table=self.policy.motor_table, repair=cfg.shield_repair)
         key = load_signing_key(signing_key) if signing_key is not None else None
         self.log_dir = Path(log_dir) if log_dir is not None else None
         if self.log_dir is not None:

@@ -6,7 +6,11 @@ property's violated and unknown leaves. Where it touches one, the property is *i
 force*: the action must satisfy it.
 
 * Discrete policies: an action in the property's forbidden set is replaced by the allowed
-  action with the highest Q value.
+  action whose motor command (the policy's action table) is nearest the forbidden one's, ties
+  going to the higher Q value: the least change that obeys, as for continuous policies below.
+  ``repair="best-q"`` takes the allowed action with the highest Q value instead (the earlier
+  rule: it can swap a turn one way for a pivot the other way, whose swinging stern meets the
+  obstacle that the property was about).
 * Continuous policies: the property's violation clauses are linear in the motor powers
   (``C y <= d``, every row of one clause holding = violated). A command inside a clause is
   moved to the nearest command in the policy's motor range (``motor_range``: [-1, 1] or
@@ -36,13 +40,25 @@ class Verdict:
     reason: str = ""
 
 
+REPAIRS = ("nearest", "best-q")
+"""How a discrete policy's forbidden action is replaced (see the module docstring)."""
+
+
 class ShieldGuard:
     def __init__(self, index: ShieldIndex, discrete: bool, margin: float = 1e-3,
-                 motor_range: tuple[float, float] = (-1.0, 1.0)):
+                 motor_range: tuple[float, float] = (-1.0, 1.0), motor_table: np.ndarray | None = None,
+                 repair: str = "nearest"):
         self.index = index
         self.discrete = discrete
         self.margin = margin
         self.motor_range = motor_range
+        if repair not in REPAIRS:
+            raise ValueError(f"shield repair {repair!r} is not one of {', '.join(REPAIRS)}")
+        self.repair = repair
+        self.motor_table = None if motor_table is None else np.asarray(motor_table, float)
+        if discrete and repair == "nearest" and (self.motor_table is None or self.motor_table.ndim != 2):
+            raise ValueError("the nearest-command repair needs the discrete policy's action table (motor_table, "
+                             "one (left, right) row per action); pass Policy.motor_table or use repair='best-q'")
         self.interventions = 0
         self.checks = 0
         for t in index.trees:
@@ -96,7 +112,14 @@ class ShieldGuard:
         if not allowed:  # the properties contradict each other here: keep the policy's choice, say so
             v.reason = "every action is forbidden by " + ", ".join(v.in_force)
             return action, v
-        best = max(allowed, key=lambda a: q[a])
+        if self.repair == "nearest":
+            if len(self.motor_table) != len(q):
+                raise ValueError(f"the action table has {len(self.motor_table)} rows, the policy {len(q)} Q values")
+            gap = dict(zip(allowed, np.linalg.norm(self.motor_table[allowed] - self.motor_table[action], axis=1),
+                           strict=True))
+            best = min(allowed, key=lambda a: (round(float(gap[a]), 9), -q[a]))
+        else:
+            best = max(allowed, key=lambda a: q[a])
         v.replaced, v.reason = True, f"action {action} forbidden by {', '.join(v.in_force)}; took {best}"
         return best, v
 

@@ -13,6 +13,7 @@ from runtime.guard import ShieldGuard
 from runtime.policy import Policy, PolicyError
 from runtime.reference_policy import write_reference_policy
 from shield.index import IndexTree, ShieldIndex
+from sim_fmu.contract import DISCRETE_MOTOR_TABLE
 
 CONT = Path(__file__).resolve().parents[2] / "shield" / "properties" / "paper_continuous.toml"
 
@@ -31,24 +32,64 @@ def _tree(name, clauses, forbidden=(), n_outputs=2, bad=True):
                      0.0, 1.0, mv("i", [-1]), mv("i", [-1]), mv("d", [0.0]), mv("B", [label]), mv("B", [int(bad)]))
 
 
-def test_discrete_guard_takes_the_best_allowed_action():
+def _discrete_guard(forbidden, repair):
+    t = _tree("rule", [], forbidden=forbidden, n_outputs=7)
+    g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [t]), discrete=True, motor_table=DISCRETE_MOTOR_TABLE,
+                    repair=repair)
+    obs = np.full(17, 0.5, np.float32)
+    return g, g.in_force(obs, obs, obs)
+
+
+def test_discrete_guard_best_q_takes_the_best_allowed_action():
     from shield.bab import Label
 
-    t = _tree("no_left", [], forbidden=(4, 5, 6), n_outputs=7)
-    assert Label(t.label[0]) is Label.VIOLATED
-    g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [t]), discrete=True)
-    obs = np.full(17, 0.5, np.float32)
-    trees = g.in_force(obs, obs, obs)
+    g, trees = _discrete_guard((4, 5, 6), "best-q")
+    assert Label(trees[0].label[0]) is Label.VIOLATED
     q = np.array([0.1, 0.5, 0.2, 0.3, 0.9, 0.8, 0.0])
     a, v = g.check_discrete(q, 4, trees)
-    assert (a, v.replaced, v.in_force) == (1, True, ["no_left"])
+    assert (a, v.replaced, v.in_force) == (1, True, ["rule"])
     a, v = g.check_discrete(q, 3, trees)
     assert (a, v.replaced) == (3, False)
 
 
+@pytest.mark.parametrize("forbidden", [(4, 5, 6), (0, 1, 2), (0, 1, 5, 6), (3,), (0, 6)])
+def test_discrete_guard_takes_the_allowed_action_of_nearest_command(forbidden):
+    # Every forbidden action, under random Q values: the replacement is allowed, no allowed action's
+    # (left, right) command is nearer the forbidden one's, and among equally near ones Q decides.
+    table = np.asarray(DISCRETE_MOTOR_TABLE, float)
+    g, trees = _discrete_guard(forbidden, "nearest")
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        q = rng.normal(size=7)
+        for action in range(7):
+            a, v = g.check_discrete(q, action, trees)
+            if action not in forbidden:
+                assert (a, v.replaced) == (action, False)
+                continue
+            assert v.replaced and a not in forbidden
+            gaps = {b: np.linalg.norm(table[b] - table[action]) for b in range(7) if b not in forbidden}
+            nearest = [b for b in gaps if np.isclose(gaps[b], min(gaps.values()))]
+            assert a == max(nearest, key=lambda b: q[b]), (action, a, gaps)
+    # the case the rule is for: a strong right turn forbidden by an obstacle near the right becomes
+    # straight ahead, not the pivot to the left (the pivot swings the stern into that obstacle)
+    g, trees = _discrete_guard((0, 1, 2), "nearest")
+    assert g.check_discrete(np.array([0.9, 0, 0, 0.1, 0.2, 0.3, 0.8]), 0, trees)[0] == 3
+
+
+def test_discrete_guard_refuses_an_unknown_repair_or_a_missing_action_table():
+    index = ShieldIndex(Path("x"), "", "symbolic", [_tree("rule", [], forbidden=(0,), n_outputs=7)])
+    with pytest.raises(ValueError, match="shield repair 'closest' is not one of nearest, best-q"):
+        ShieldGuard(index, discrete=True, motor_table=DISCRETE_MOTOR_TABLE, repair="closest")
+    with pytest.raises(ValueError, match="needs the discrete policy's action table"):
+        ShieldGuard(index, discrete=True)
+    g = ShieldGuard(index, discrete=True, motor_table=DISCRETE_MOTOR_TABLE[:5])
+    with pytest.raises(ValueError, match="action table has 5 rows, the policy 7 Q values"):
+        g.check_discrete(np.zeros(7), 0, g.index.trees)
+
+
 def test_proven_regions_are_not_in_force():
     t = _tree("p", [], forbidden=(0,), n_outputs=7, bad=False)
-    g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [t]), discrete=True)
+    g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [t]), discrete=True, repair="best-q")
     obs = np.full(17, 0.5, np.float32)
     assert g.in_force(obs, obs, obs) == []
 
@@ -163,6 +204,9 @@ def test_config_and_mission_errors_name_the_problem(tmp_path):
         RuntimeConfig.load(c)
     c.write_text("gps_max_age_s = -1\n")
     with pytest.raises(ValueError, match="gps_max_age_s"):
+        RuntimeConfig.load(c)
+    c.write_text('shield_repair = "closest"\n')
+    with pytest.raises(ValueError, match="shield_repair='closest' must be one of nearest, best-q"):
         RuntimeConfig.load(c)
     m = tmp_path / "m.json"
     m.write_text('{"targets": [[45.4, 10.7], [95.0, 1.0]]}')
