@@ -79,7 +79,8 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     result = {"episodes": episodes, "reached": out["reached"], "collisions": out["collisions"],
               "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes, "steps": out["steps"]}
     if guard is not None:
-        result |= {"interventions": guard.interventions, "decisions": guard.checks,
+        result |= {"shield_repair": guard.repair if pol.discrete else "nearest",  # continuous: the projection
+                   "interventions": guard.interventions, "decisions": guard.checks,
                    "collisions_after_intervention": out["collisions_after_intervention"],
                    "shield_caused_collisions": out["shield_caused_collisions"],
                    "shield_prevented_collisions": out["shield_prevented_collisions"],

@@ -49,11 +49,20 @@ def test_a_guard_that_never_intervenes_changes_nothing(monkeypatch):
 
 def test_the_real_guard_intervenes_on_the_test_scenario():
     r = evaluate_policy(POLICIES / "discrete.onnx", "test", 8, 0, shield=POLICIES / "discrete.shield")
+    assert r["shield_repair"] == "nearest"  # the runtime's default, recorded with the figures
     assert r["interventions"] > 0 and r["decisions"] > r["episodes"]
     assert 0 <= r["collisions_after_intervention"] <= r["collisions"]
     assert sum(r["unshielded_paired"].values()) == r["episodes"]
     assert r["shield_caused_collisions"] <= r["collisions"]
     assert r["shield_prevented_collisions"] <= r["unshielded_paired"]["collisions"]
+
+
+def test_the_repair_rule_is_chosen_and_recorded():
+    r = evaluate_policy(POLICIES / "discrete.onnx", "test", 1, 0, shield=POLICIES / "discrete.shield", repair="best-q")
+    assert r["shield_repair"] == "best-q"
+    with pytest.raises(ValueError, match="shield repair 'closest' is not one of nearest, best-q"):
+        evaluate_policy(POLICIES / "discrete.onnx", "test", 1, 0, shield=POLICIES / "discrete.shield",
+                        repair="closest")
 
 
 def test_an_index_of_another_model_is_refused():
