@@ -68,6 +68,9 @@ class ShieldGuard:
             if not discrete and t.n_outputs != 2:
                 raise ValueError(f"{index.path}: property {t.property} is over {t.n_outputs} outputs; a continuous "
                                  "policy's index needs properties over (left, right)")
+            if discrete and repair == "nearest" and t.n_outputs != len(self.motor_table):
+                raise ValueError(f"{index.path}: property {t.property} is over {t.n_outputs} actions, the action "
+                                 f"table has {len(self.motor_table)} rows; was the index built for this policy?")
 
     @staticmethod
     def _inside(t, x) -> bool:
@@ -112,9 +115,7 @@ class ShieldGuard:
         if not allowed:  # the properties contradict each other here: keep the policy's choice, say so
             v.reason = "every action is forbidden by " + ", ".join(v.in_force)
             return action, v
-        if self.repair == "nearest":
-            if len(self.motor_table) != len(q):
-                raise ValueError(f"the action table has {len(self.motor_table)} rows, the policy {len(q)} Q values")
+        if self.repair == "nearest":  # the table's rows match the index's actions (checked at construction)
             gap = dict(zip(allowed, np.linalg.norm(self.motor_table[allowed] - self.motor_table[action], axis=1),
                            strict=True))
             best = min(allowed, key=lambda a: (round(float(gap[a]), 9), -q[a]))

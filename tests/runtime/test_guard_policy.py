@@ -82,9 +82,8 @@ def test_discrete_guard_refuses_an_unknown_repair_or_a_missing_action_table():
         ShieldGuard(index, discrete=True, motor_table=DISCRETE_MOTOR_TABLE, repair="closest")
     with pytest.raises(ValueError, match="needs the discrete policy's action table"):
         ShieldGuard(index, discrete=True)
-    g = ShieldGuard(index, discrete=True, motor_table=DISCRETE_MOTOR_TABLE[:5])
-    with pytest.raises(ValueError, match="action table has 5 rows, the policy 7 Q values"):
-        g.check_discrete(np.zeros(7), 0, g.index.trees)
+    with pytest.raises(ValueError, match="property rule is over 7 actions, the action table has 5 rows"):
+        ShieldGuard(index, discrete=True, motor_table=DISCRETE_MOTOR_TABLE[:5])
 
 
 def test_proven_regions_are_not_in_force():
