@@ -61,19 +61,16 @@ def main() -> None:
     jobs = [(str(m), a.scenario, a.episodes, s) for _, runs in a.groups for r in runs for m in candidate_models(r)
             for s in seeds]
     with ProcessPoolExecutor(a.workers) as pool:
-        results = {}
+        reached: dict[str, int] = {}  # targets per model over all seeds
         for (m, _), r in pool.map(_run, jobs):
-            prev = results.setdefault(m, {"reached": 0, "episodes": 0})
-            prev["reached"] += r["reached"]
-            prev["episodes"] += r["episodes"]
-            prev["success_rate"] = prev["reached"] / prev["episodes"]
+            reached[m] = reached.get(m, 0) + r["reached"]
     print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes (seeds {a.seeds}), unshielded.\n")
     print("| group | run | models | per model | mean |")
     print("|---|---|---:|---|---:|")
     for label, runs in a.groups:
         every = []
         for r in runs:
-            rates = [100 * results[str(m)]["success_rate"] for m in candidate_models(r)]
+            rates = [100 * reached[str(m)] / (a.episodes * len(seeds)) for m in candidate_models(r)]
             every += rates
             print(f"| {label} | {r.name} | {len(rates)} | {', '.join(f'{x:.1f}' for x in rates)} | "
                   f"{np.mean(rates):.1f} % |")
