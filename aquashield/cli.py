@@ -81,7 +81,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                       args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
                       args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
                       backend=_backend(args),
-                      population=PopulationConfig(every=args.population_every, workers=args.workers))
+                      population=PopulationConfig(every=args.population_every, workers=args.workers),
+                      teacher=Path(args.teacher) if args.teacher else None)
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     if cfg.resume:
@@ -360,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-verify", action="store_true", help="skip the shield index and report")
     t.add_argument("--verify-timeout", type=float, default=30.0, help="verification seconds per property "
                    "(default: 30)")
+    t.add_argument("--teacher", metavar="ONNX", help="ppo, gppo, peppo: a trained discrete policy (policy.onnx "
+                   "of a per run, or policies/discrete.onnx) whose motor commands the learner is pulled towards "
+                   "on the states it visits (kickstarting)")
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
     _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)

@@ -20,6 +20,11 @@ Rollouts are ``rollout`` steps of every environment. A recurrent policy is train
 whole per-environment sequences (minibatches of environments), run by ``nn.LSTM`` from
 the state at the rollout's start and zeroed at every episode start inside it. The critic
 is feed-forward in both architectures (it is never exported).
+
+With a ``teacher`` (:class:`training.teacher.Teacher`, a trained discrete policy) the loss
+also holds ``teacher_weight`` times the squared distance of the policy's mean command to
+the teacher's command on each visited observation (kickstarting, Schmitt et al., 2018); the
+rollouts stay the learner's own.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import numpy as np
 import torch
 
 from training.nets import Arch, PolicyNet, ValueNet, zero_state_where
+from training.teacher import Teacher
 
 
 @dataclass(frozen=True)
@@ -61,10 +67,15 @@ class PPOConfig:
     astern: bool = True
     """Motor powers in [-1, 1] (astern thrust: the boat can brake and pivot); False is the
     paper's forward-only [0, 1]."""
+    teacher_weight: float = 1.0
+    """Weight of the distance to a teacher's commands, where a teacher is given (the
+    squared distance in motor units summed over both motors, a mean over the samples)."""
 
     def __post_init__(self):
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(f"noise_correlation={self.noise_correlation} must lie in [0, 1)")
+        if not self.teacher_weight >= 0.0:
+            raise ValueError(f"teacher_weight={self.teacher_weight} must be at least 0")
 
     @property
     def motor_range(self) -> tuple[float, float]:
@@ -128,8 +139,9 @@ def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, a: torch.Tensor
 
 
 class PPO:
-    def __init__(self, arch: Arch, num_envs: int, cfg: PPOConfig = PPOConfig(), seed: int = 0):
-        self.cfg, self.arch, self.num_envs = cfg, arch, num_envs
+    def __init__(self, arch: Arch, num_envs: int, cfg: PPOConfig = PPOConfig(), seed: int = 0,
+                 teacher: Teacher | None = None):
+        self.cfg, self.arch, self.num_envs, self.teacher = cfg, arch, num_envs, teacher
         torch.manual_seed(seed)
         self.pi = PolicyNet(arch, cfg.log_std_init, cfg.motor_range)
         self.vf = ValueNet(Arch.MLP)
@@ -148,7 +160,7 @@ class PPO:
         return self.pi
 
     def _clear(self) -> None:
-        keys = ("obs", "raw", "act", "logp", "val", "rew", "done", "valid", "start")
+        keys = ("obs", "raw", "act", "logp", "val", "rew", "done", "valid", "start", "tgt")
         self.buf: dict[str, list] = {k: [] for k in keys}
         self._start_state = None if self.state is None else (self.state[0].clone(), self.state[1].clone())
         self._starts_next = np.zeros(self.num_envs, bool)
@@ -190,6 +202,8 @@ class PPO:
         b["done"].append((terminated | truncated | ignore).astype(np.float64))
         b["valid"].append(~ignore)
         b["start"].append(self._starts_next.copy())
+        if self.teacher is not None:
+            b["tgt"].append(torch.as_tensor(self.teacher.commands(raw)))
         self._starts_next = np.zeros(self.num_envs, bool)
         if len(b["obs"]) < self.cfg.rollout:
             return None
@@ -211,6 +225,7 @@ class PPO:
         act, logp_old = torch.stack(b["act"]), torch.stack(b["logp"])
         valid = torch.as_tensor(np.stack(b["valid"]), dtype=torch.float32)
         starts = torch.as_tensor(np.stack(b["start"]))
+        tgt = torch.stack(b["tgt"]) if b.get("tgt") else None
         adv_t = torch.as_tensor(adv, dtype=torch.float32)
         ret_t = torch.as_tensor(ret, dtype=torch.float32)
         m = valid.bool()
@@ -225,7 +240,7 @@ class PPO:
                     t, e = idx // N, idx % N
                     mean, _ = self.pi(obs[t, e])
                     last = self._step(mean, obs[t, e], act[t, e], logp_old[t, e], adv_t[t, e], ret_t[t, e],
-                                      valid[t, e])
+                                      valid[t, e], None if tgt is None else tgt[t, e])
             else:
                 per = max(1, c.minibatch // T)
                 perm = self.rng.permutation(N)
@@ -235,17 +250,19 @@ class PPO:
                     feats, _ = self.pi.body.sequence(obs[:, e], starts[:, e], s0)
                     mean = self.pi.head(feats)
                     last = self._step(mean, obs[:, e], act[:, e], logp_old[:, e], adv_t[:, e], ret_t[:, e],
-                                      valid[:, e])
+                                      valid[:, e], None if tgt is None else tgt[:, e])
         self.updates += 1
         return last
 
-    def _step(self, mean, obs, act, logp_old, adv, ret, valid) -> float:
+    def _step(self, mean, obs, act, logp_old, adv, ret, valid, tgt=None) -> float:
         c = self.cfg
         w = valid / valid.sum().clamp(min=1.0)
         surrogate = clipped_surrogate(self._log_prob(mean, act), logp_old, adv, c.clip, w)
         v = self.vf(obs)[0]
         entropy = (self.pi.log_std + 0.5 * np.log(2 * np.pi * np.e)).sum()
         loss = surrogate + c.vf_coef * (w * (v - ret) ** 2).sum() - c.ent_coef * entropy
+        if tgt is not None:
+            loss = loss + c.teacher_weight * (w * ((mean - tgt) ** 2).sum(-1)).sum()
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_([*self.pi.parameters(), *self.vf.parameters()], c.max_grad_norm)

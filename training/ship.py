@@ -91,7 +91,7 @@ def train_command(run: Path, summary: dict) -> str:
     scenario = run_scenario(summary)
     return (f"aquashield train --algo {summary['algo']} --arch {summary['arch']} --seed {summary['seed']} "
             f"--episodes {summary['episodes']}" + ("" if scenario == "training" else f" --scenario {scenario}")
-            + f" --out {run}")
+            + (f" --teacher {summary['teacher']['file']}" if summary.get("teacher") else "") + f" --out {run}")
 
 
 def candidate_models(run: Path, candidates: str = "best-k") -> list[Path]:
@@ -270,6 +270,7 @@ def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict,
         "commit": summary["commit"],
         "algorithm": summary["algo"],
         "architecture": summary["arch"],
+        **({"teacher": summary["teacher"]} if summary.get("teacher") else {}),
         "seed": summary["seed"],
         "episodes": summary["episodes"],
         "steps": summary["steps"],

@@ -47,6 +47,7 @@ from training.population import Blend, Evaluator, PopulationConfig, population_p
 from training.ppo import PPO, PPOConfig
 from training.rainbow import Rainbow, RainbowConfig
 from training.replay import NStep
+from training.teacher import Teacher
 
 PROPERTIES = Path(__file__).resolve().parents[1] / "shield" / "properties"
 WINDOW = 100
@@ -103,6 +104,9 @@ class TrainConfig:
     """Show a progress bar."""
     backend: Backend = LOCAL
     """Where the population's evaluation and the verifier run (local processes or Ray)."""
+    teacher: Path | None = None
+    """A discrete policy ONNX whose motor commands a policy-gradient learner is pulled
+    towards (kickstarting, :mod:`training.teacher`); None: no teacher."""
     rainbow: RainbowConfig = field(default_factory=RainbowConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
@@ -118,6 +122,9 @@ class TrainConfig:
             raise ValueError(f"best_k={self.best_k} must be at least 1")
         if self.workers < 1:
             raise ValueError(f"workers={self.workers} must be at least 1")
+        if self.teacher is not None and self.algo.value_based:
+            raise ValueError(f"--teacher applies to the policy-gradient learners (ppo, gppo, peppo), not to "
+                             f"{self.algo.value}; drop it or train one of those")
 
 
 _HERE = Path(__file__).resolve().parent
@@ -143,7 +150,8 @@ def git_commit(where: Path = _HERE) -> str:
 def make_agent(cfg: TrainConfig) -> Rainbow | PPO:
     if cfg.algo.value_based:
         return Rainbow(cfg.arch, cfg.num_envs, cfg.rainbow, cfg.seed)
-    return PPO(cfg.arch, cfg.num_envs, cfg.ppo, cfg.seed)
+    teacher = None if cfg.teacher is None else Teacher(cfg.teacher, cfg.ppo.motor_range)
+    return PPO(cfg.arch, cfg.num_envs, cfg.ppo, cfg.seed, teacher)
 
 
 METRIC_FIELDS = ("episode", "env", "success", "collision", "return", "length", "success_rate", "epsilon", "steps",
@@ -316,6 +324,9 @@ class Trainer:
 
         sc = load_scenario(self.cfg.scenario)
         scales = {"lidar_range_m": sc.sensors.lidar_range_m, "distance_max_m": sc.distance_normaliser_m}
+        teacher = getattr(self.agent, "teacher", None)
+        if teacher is not None:
+            extra = (extra or {}) | {"teacher": json.dumps(teacher.describe())}
         return policy_metadata(self.agent.policy, self.cfg.algo.value, self.cfg.seed, self.commit, extra, scales)
 
     def _export(self, path: Path, extra: dict | None = None) -> Path:
@@ -356,6 +367,8 @@ class Trainer:
         d = {k: (v.value if isinstance(v, Enum) else str(v) if isinstance(v, Path) else v) for k, v in d.items()}
         for k in ("resume", "progress", "episodes", "out", "backend"):
             d.pop(k)
+        if self.cfg.teacher is not None:  # the same file: a resumed run must be pulled towards the same commands
+            d["teacher"] = f"{d['teacher']} sha256:{self.agent.teacher.sha256}"
         return d
 
     def _load(self, path: Path, env: AquaticNavVectorEnv):
@@ -423,6 +436,9 @@ class Trainer:
                    "population_share": p.population_s / p.wall_s if p.wall_s > 0 else 0.0,
                    "best": [{"success_rate": s, "episode": e, "file": f"best/{n}"} for s, e, n in p.best],
                    "commit": self.commit}
+        teacher = getattr(self.agent, "teacher", None)
+        if teacher is not None:
+            summary["teacher"] = teacher.describe() | {"weight": cfg.ppo.teacher_weight}
         if cfg.verify:
             summary["verification"] = self._verify(out / "policy.onnx")
         write_atomic(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
