@@ -20,7 +20,7 @@ from training.ppo import PPO, PPOConfig
 from training.teacher import Teacher
 from training.train import Algo, TrainConfig, train
 
-from .test_train import _cfg
+from .test_train import _cfg, _rows
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "policies" / "discrete.onnx"
@@ -63,15 +63,15 @@ def test_a_teacher_must_be_a_readable_discrete_feed_forward_policy_within_the_ra
         Teacher(SHIPPED, motor_range=(0.0, 1.0))  # its pivot turns run a motor astern
 
 
-def _pull(teacher: Teacher | None, probe: np.ndarray) -> tuple[float, float]:
+def _pull(teacher: Teacher | None, probe: np.ndarray, arch: Arch) -> tuple[float, float]:
     """Mean distance of the policy's mean command to the teacher's on ``probe``, before and
     after ``ROLLOUTS`` rollouts of random observations with no reward at all."""
     cfg = PPOConfig(rollout=32, minibatch=64, epochs=4, lr=1e-3)
-    agent = PPO(Arch.MLP, 4, cfg, seed=3, teacher=teacher)
+    agent = PPO(arch, 4, cfg, seed=3, teacher=teacher)
     target = torch.as_tensor(Teacher(SHIPPED).commands(probe))
 
     def distance() -> float:
-        with torch.no_grad():
+        with torch.no_grad():  # a recurrent policy from the zero state
             mean, _ = agent.pi(torch.as_tensor(agent.norm(probe)))
         return float(torch.linalg.vector_norm(mean - target, dim=1).mean())
 
@@ -88,10 +88,11 @@ def _pull(teacher: Teacher | None, probe: np.ndarray) -> tuple[float, float]:
     return before, distance()
 
 
-def test_the_teacher_term_pulls_the_mean_command_towards_the_teachers():
+@pytest.mark.parametrize("arch", [Arch.MLP, Arch.LSTM])
+def test_the_teacher_term_pulls_the_mean_command_towards_the_teachers(arch):
     probe = _obs(256, 99)
-    before, taught = _pull(Teacher(SHIPPED), probe)
-    same_start, untaught = _pull(None, probe)
+    before, taught = _pull(Teacher(SHIPPED), probe, arch)
+    same_start, untaught = _pull(None, probe, arch)
     assert before == pytest.approx(same_start)  # the same initial network
     assert taught < 0.75 * before
     assert taught < 0.75 * untaught
@@ -105,14 +106,18 @@ def test_value_based_learners_refuse_a_teacher(tmp_path):
         PPOConfig(teacher_weight=-1.0)
 
 
-def test_a_taught_run_records_its_teacher_and_resumes_only_with_the_same_file(tmp_path):
+def test_a_taught_run_records_its_teacher_and_resumes_exactly_only_with_the_same_file(tmp_path):
     teacher = tmp_path / "teacher.onnx"
     teacher.write_bytes(SHIPPED.read_bytes())
-    out = tmp_path / "run"
-    s = train(_cfg(Algo.PPO, out, episodes=8, teacher=teacher))
-    assert s["teacher"] == {"file": str(teacher), "sha256": Teacher(SHIPPED).sha256, "weight": 1.0}
-    meta = {p.key: p.value for p in onnx.load(str(out / "policy.onnx")).metadata_props}
-    assert json.loads(meta["aquashield.teacher"])["sha256"] == s["teacher"]["sha256"]
+    whole = train(_cfg(Algo.PPO, tmp_path / "whole", episodes=16, teacher=teacher))
+    assert whole["teacher"] == {"file": str(teacher), "sha256": Teacher(SHIPPED).sha256, "weight": 1.0}
+    meta = {p.key: p.value for p in onnx.load(str(tmp_path / "whole" / "policy.onnx")).metadata_props}
+    assert json.loads(meta["aquashield.teacher"])["sha256"] == whole["teacher"]["sha256"]
+    cut = tmp_path / "cut"
+    train(_cfg(Algo.PPO, cut, episodes=8, teacher=teacher))
+    resumed = train(replace(_cfg(Algo.PPO, cut, episodes=16, teacher=teacher), resume=True))
+    assert resumed["steps"] == whole["steps"]
+    assert _rows(tmp_path / "whole" / "metrics.csv") == _rows(cut / "metrics.csv")
     _q_policy(teacher)  # another policy in the same file
     with pytest.raises(TrainError, match="other settings \\(teacher\\)"):
-        train(replace(_cfg(Algo.PPO, out, episodes=16, teacher=teacher), resume=True))
+        train(replace(_cfg(Algo.PPO, cut, episodes=24, teacher=teacher), resume=True))
