@@ -141,7 +141,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     runs = [("unshielded", None)] + ([("shielded", args.shield)] if args.shield else [])
     for label, shield in runs:
         r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield,
-                            progress=sys.stderr.isatty(), repair=args.shield_repair)
+                            progress=sys.stderr.isatty(), repair=args.shield_repair,
+                            continuous_repair=args.shield_repair_continuous)
         line = (f"{label:>10}: {r['reached']}/{r['episodes']} targets ({100 * r['success_rate']:.1f} %), "
                 f"{r['collisions']} collisions, {r['timeouts']} time-outs")
         if shield:
@@ -404,12 +405,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scenario", default="test", help="scenario name or TOML (default: test, the unseen one)")
     ev.add_argument("--episodes", type=_positive_int, default=300, help="episodes (default: 300)")
     ev.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes (default: 0)")
-    from runtime.guard import REPAIRS  # numpy and the index reader: light beside the commands' own imports
+    from runtime.guard import CONTINUOUS_REPAIRS, REPAIRS  # numpy and the index reader: light imports
 
     ev.add_argument("--shield-repair", choices=REPAIRS, default="nearest",
                     help="how the shield replaces a discrete policy's forbidden action: nearest, the allowed action "
                          "whose motor command is nearest (the runtime's default); best-q, the allowed action of "
                          "highest Q value")
+    ev.add_argument("--shield-repair-continuous", choices=CONTINUOUS_REPAIRS, default="ahead",
+                    help="how the shield replaces a continuous policy's forbidden command: ahead, the nearest "
+                         "obeying command moved ahead on both motors to the policy's forward power (the runtime's "
+                         "default); nearest, the nearest obeying command alone")
     ev.set_defaults(func=_cmd_evaluate)
 
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",

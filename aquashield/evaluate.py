@@ -26,7 +26,8 @@ as one that came soon after an intervention."""
 
 
 def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test", episodes: int = 48, seed: int = 0,
-                    shield: str | Path | None = None, progress: bool = False, repair: str = "nearest") -> dict:
+                    shield: str | Path | None = None, progress: bool = False, repair: str = "nearest",
+                    continuous_repair: str = "ahead") -> dict:
     """Targets reached, collisions and time-outs over ``episodes`` episodes.
 
     With ``shield`` (the policy's index) every decision passes the runtime's
@@ -38,7 +39,8 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     episodes whose shielded run collided while the unshielded one did not,
     ``shield_prevented_collisions`` the reverse, and ``unshielded_paired`` the unshielded
     outcomes from the same starts. ``repair`` is the guard's rule for a discrete policy's
-    forbidden action (:data:`runtime.guard.REPAIRS`). ``progress`` shows a progress bar over the
+    forbidden action (:data:`runtime.guard.REPAIRS`), ``continuous_repair`` for a continuous
+    policy's forbidden command (:data:`runtime.guard.CONTINUOUS_REPAIRS`). ``progress`` shows a progress bar over the
     episodes."""
     from tqdm import tqdm
 
@@ -52,7 +54,7 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     guard = None
     if shield is not None:
         guard = ShieldGuard(load_index(shield, pol.sha256), pol.discrete, motor_range=pol.motor_range or (-1.0, 1.0),
-                            motor_table=pol.motor_table, repair=repair)
+                            motor_table=pol.motor_table, repair=repair, continuous_repair=continuous_repair)
     env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
                         motor_table=pol.motor_table)
     out: Counter = Counter()
@@ -79,7 +81,7 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     result = {"episodes": episodes, "reached": out["reached"], "collisions": out["collisions"],
               "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes, "steps": out["steps"]}
     if guard is not None:
-        result |= {"shield_repair": guard.repair if pol.discrete else "nearest",  # continuous: the projection
+        result |= {"shield_repair": guard.repair if pol.discrete else guard.continuous_repair,
                    "interventions": guard.interventions, "decisions": guard.checks,
                    "collisions_after_intervention": out["collisions_after_intervention"],
                    "shield_caused_collisions": out["shield_caused_collisions"],

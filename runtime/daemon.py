@@ -39,7 +39,7 @@ import numpy as np
 
 from aquashield.files import write_atomic
 from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
-from runtime.guard import REPAIRS, ShieldGuard
+from runtime.guard import CONTINUOUS_REPAIRS, REPAIRS, ShieldGuard
 from runtime.link import RuntimeLink, load_signing_key, mavlink
 from runtime.policy import Policy
 from sim_fmu.contract import N_RAYS, build_observation, power_to_pwm, target_geometry
@@ -96,6 +96,10 @@ class RuntimeConfig:
     shield_repair: str = "nearest"
     """How the shield replaces a discrete policy's forbidden action (``runtime.guard.REPAIRS``):
     ``nearest`` the allowed action of nearest motor command, ``best-q`` the one of highest Q."""
+    shield_repair_continuous: str = "ahead"
+    """How the shield replaces a continuous policy's forbidden command
+    (``runtime.guard.CONTINUOUS_REPAIRS``): ``ahead`` the nearest obeying command moved ahead
+    to the policy's forward power, ``nearest`` the nearest obeying command alone."""
     check_pairing: bool = True
     """Read MAV_GCS_SYSID at start-up and refuse to drive when it is not ``sysid``."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -139,6 +143,9 @@ class RuntimeConfig:
                 raise ValueError(f"{name}={v!r} must be a positive number of seconds/metres")
         if self.shield_repair not in REPAIRS:
             raise ValueError(f"shield_repair={self.shield_repair!r} must be one of {', '.join(REPAIRS)}")
+        if self.shield_repair_continuous not in CONTINUOUS_REPAIRS:
+            raise ValueError(f"shield_repair_continuous={self.shield_repair_continuous!r} must be one of "
+                             f"{', '.join(CONTINUOUS_REPAIRS)}")
         if not self.pwm_min < self.pwm_trim < self.pwm_max:
             raise ValueError(f"PWM table {self.pwm_min} < {self.pwm_trim} < {self.pwm_max} must increase")
 
@@ -218,7 +225,8 @@ class Daemon:
         if shield is not None:
             index = load_index(shield, self.policy.sha256)
             self.guard = ShieldGuard(index, self.policy.discrete, motor_range=self.policy.motor_range or (-1.0, 1.0),
-                                     motor_table=self.policy.motor_table, repair=cfg.shield_repair)
+                                     motor_table=self.policy.motor_table, repair=cfg.shield_repair,
+                                     continuous_repair=cfg.shield_repair_continuous)
         key = load_signing_key(signing_key) if signing_key is not None else None
         self.log_dir = Path(log_dir) if log_dir is not None else None
         if self.log_dir is not None:

@@ -15,7 +15,14 @@ force*: the action must satisfy it.
   (``C y <= d``, every row of one clause holding = violated). A command inside a clause is
   moved to the nearest command in the policy's motor range (``motor_range``: [-1, 1] or
   [0, 1] per motor) that breaks the clause by ``margin`` (one row pushed past its
-  bound); with several clauses, the nearest candidate that breaks all.
+  bound); with several clauses, the nearest candidate that breaks all. With
+  ``continuous_repair="ahead"`` (the default) that command is then moved ahead, the same on
+  both motors, until its stronger motor is as far ahead as the policy's was, where that
+  still obeys: the projection keeps the sum of the two commands, so a pivot the shield
+  forbids (one motor ahead, one astern) becomes a near stop, and a boat stopped beside an
+  obstacle drifts onto it with the current; moved ahead it is a turn the other way under
+  way. A command that was astern on both motors is left as the projection made it.
+  ``continuous_repair="nearest"`` keeps the projection alone (the earlier rule).
 
 Where the index proves the region safe, nothing is checked: the policy cannot break the
 property there. An observation outside every property box is passed through.
@@ -42,12 +49,14 @@ class Verdict:
 
 REPAIRS = ("nearest", "best-q")
 """How a discrete policy's forbidden action is replaced (see the module docstring)."""
+CONTINUOUS_REPAIRS = ("ahead", "nearest")
+"""How a continuous policy's forbidden command is replaced (see the module docstring)."""
 
 
 class ShieldGuard:
     def __init__(self, index: ShieldIndex, discrete: bool, margin: float = 1e-3,
                  motor_range: tuple[float, float] = (-1.0, 1.0), motor_table: np.ndarray | None = None,
-                 repair: str = "nearest"):
+                 repair: str = "nearest", continuous_repair: str = "ahead"):
         self.index = index
         self.discrete = discrete
         self.margin = margin
@@ -55,6 +64,10 @@ class ShieldGuard:
         if repair not in REPAIRS:
             raise ValueError(f"shield repair {repair!r} is not one of {', '.join(REPAIRS)}")
         self.repair = repair
+        if continuous_repair not in CONTINUOUS_REPAIRS:
+            raise ValueError(f"continuous shield repair {continuous_repair!r} is not one of "
+                             f"{', '.join(CONTINUOUS_REPAIRS)}")
+        self.continuous_repair = continuous_repair
         self.motor_table = None if motor_table is None else np.asarray(motor_table, float)
         if discrete and repair == "nearest" and (self.motor_table is None or self.motor_table.ndim != 2):
             raise ValueError("the nearest-command repair needs the discrete policy's action table (motor_table, "
@@ -127,6 +140,17 @@ class ShieldGuard:
     def _violates(self, clauses: list[dict], y: np.ndarray) -> bool:
         return any(np.all(np.asarray(c["C"]) @ y <= np.asarray(c["d"])) for c in clauses)
 
+    def _ahead(self, y: np.ndarray, motors: np.ndarray, clauses: list[dict]) -> np.ndarray:
+        """The repaired command ``y`` moved ahead on both motors alike until its stronger motor
+        is as far ahead as the policy's stronger one, if that stays in range and obeys."""
+        shift = float(np.max(motors)) - float(np.max(y))
+        if shift <= 0.0:
+            return y
+        moved = y + shift
+        if np.max(moved) > self.motor_range[1] or self._violates(clauses, moved):
+            return y
+        return moved
+
     def check_continuous(self, motors: np.ndarray, trees: list) -> tuple[np.ndarray, Verdict]:
         v = Verdict([t.property for t in trees])
         clauses = [c for t in trees for c in t.clauses]
@@ -152,6 +176,8 @@ class ShieldGuard:
         if best is None:
             v.reason = "no motor command satisfies " + ", ".join(v.in_force)
             return motors, v
+        if self.continuous_repair == "ahead":
+            best = self._ahead(best, motors, clauses)
         v.replaced = True
         v.reason = (f"motors {np.round(motors, 3).tolist()} break {', '.join(v.in_force)}; "
                     f"took {np.round(best, 3).tolist()}")

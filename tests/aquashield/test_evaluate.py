@@ -63,6 +63,12 @@ def test_the_repair_rule_is_chosen_and_recorded():
     with pytest.raises(ValueError, match="shield repair 'closest' is not one of nearest, best-q"):
         evaluate_policy(POLICIES / "discrete.onnx", "test", 1, 0, shield=POLICIES / "discrete.shield",
                         repair="closest")
+    c = {"policy": POLICIES / "continuous.onnx", "scenario": "test", "episodes": 1, "seed": 0,
+         "shield": POLICIES / "continuous.shield"}
+    assert evaluate_policy(**c)["shield_repair"] == "ahead"  # the runtime's default for continuous policies
+    assert evaluate_policy(**c, continuous_repair="nearest")["shield_repair"] == "nearest"
+    with pytest.raises(ValueError, match="continuous shield repair 'closest' is not one of ahead, nearest"):
+        evaluate_policy(**c, continuous_repair="closest")
 
 
 def test_an_index_of_another_model_is_refused():

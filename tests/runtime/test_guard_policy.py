@@ -93,17 +93,23 @@ def test_proven_regions_are_not_in_force():
     assert g.in_force(obs, obs, obs) == []
 
 
-@pytest.mark.parametrize("low", [-1.0, 0.0])
-def test_continuous_guard_moves_to_the_nearest_allowed_command(low):
+def _paper_clauses() -> dict[str, list[dict]]:
     from shield.spec import load_spec
 
-    specs = {s.name: s for s in load_spec(CONT, None, 2)}
+    return {s.name: [{"C": c.C.tolist(), "d": c.d.tolist()} for c in s.clauses] for s in load_spec(CONT, None, 2)}
+
+
+def _continuous_guard(name: str, low: float = -1.0, repair: str = "ahead") -> ShieldGuard:
+    return ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [_tree(name, _paper_clauses()[name])]), discrete=False,
+                       motor_range=(low, 1.0), continuous_repair=repair)
+
+
+@pytest.mark.parametrize("low", [-1.0, 0.0])
+def test_continuous_guard_moves_to_the_nearest_allowed_command(low):
     rng = np.random.default_rng(0)
     grid = np.array(list(itertools.product(np.linspace(low, 1, 201), repeat=2)))
-    for name in ("theta0", "theta1", "theta2"):
-        clauses = [{"C": c.C.tolist(), "d": c.d.tolist()} for c in specs[name].clauses]
-        g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [_tree(name, clauses)]), discrete=False,
-                        motor_range=(low, 1.0))
+    for name, clauses in _paper_clauses().items():
+        g = _continuous_guard(name, low, "nearest")
         ok = ~np.array([g._violates(clauses, y) for y in grid])
         for _ in range(20):
             y = rng.uniform(low, 1, 2)
@@ -114,6 +120,42 @@ def test_continuous_guard_moves_to_the_nearest_allowed_command(low):
                 assert np.linalg.norm(out - y) <= best + 0.01, (name, y, out)
             else:
                 assert np.array_equal(out, y)
+
+
+@pytest.mark.parametrize("low", [-1.0, 0.0])
+def test_the_ahead_repair_is_the_nearest_command_moved_ahead_to_the_policys_forward_power(low):
+    rng = np.random.default_rng(1)
+    for name, clauses in _paper_clauses().items():
+        ahead, nearest = _continuous_guard(name, low), _continuous_guard(name, low, "nearest")
+        for _ in range(200):
+            y = rng.uniform(low, 1, 2)
+            out, v = ahead.check_continuous(y, ahead.index.trees)
+            base, _ = nearest.check_continuous(y, nearest.index.trees)
+            assert not ahead._violates(clauses, out) and np.all((out >= low) & (out <= 1))
+            shift = out - base
+            assert shift[0] == pytest.approx(shift[1]) and shift[0] >= -1e-12  # the same, ahead, on both motors
+            if v.replaced and max(base) < max(y):  # moved up to the policy's stronger forward motor, or not at all
+                assert max(out) == pytest.approx(max(y)) or np.array_equal(out, base), (name, y, out, base)
+            else:
+                assert np.array_equal(out, base)
+
+
+def test_a_forbidden_pivot_becomes_a_turn_the_other_way_under_way_not_a_stop():
+    # theta1 (obstacle near on the right) forbids the pivot to starboard the policy asks for beside
+    # it; the nearest obeying command nearly stops the boat, which the cross current then sets onto
+    # the obstacle; moved ahead it is the turn to port at the pivot's forward power.
+    pivot = np.array([0.99, -0.97])
+    g, n = _continuous_guard("theta1"), _continuous_guard("theta1", repair="nearest")
+    stop, _ = n.check_continuous(pivot, n.index.trees)
+    np.testing.assert_allclose(stop, [-0.0905, 0.1105], atol=2e-3)
+    turn, v = g.check_continuous(pivot, g.index.trees)
+    assert v.replaced
+    np.testing.assert_allclose(turn, [0.7895, 0.99], atol=2e-3)
+    brake = np.array([-1.0, -0.9])  # astern on both motors: left as the projection makes it
+    g0, n0 = _continuous_guard("theta0"), _continuous_guard("theta0", repair="nearest")
+    assert np.array_equal(g0.check_continuous(brake, g0.index.trees)[0], n0.check_continuous(brake, n0.index.trees)[0])
+    with pytest.raises(ValueError, match="continuous shield repair 'fast' is not one of ahead, nearest"):
+        _continuous_guard("theta0", repair="fast")
 
 
 def test_policy_contract_is_checked(tmp_path):
@@ -206,6 +248,9 @@ def test_config_and_mission_errors_name_the_problem(tmp_path):
         RuntimeConfig.load(c)
     c.write_text('shield_repair = "closest"\n')
     with pytest.raises(ValueError, match="shield_repair='closest' must be one of nearest, best-q"):
+        RuntimeConfig.load(c)
+    c.write_text('shield_repair_continuous = "closest"\n')
+    with pytest.raises(ValueError, match="shield_repair_continuous='closest' must be one of ahead, nearest"):
         RuntimeConfig.load(c)
     m = tmp_path / "m.json"
     m.write_text('{"targets": [[45.4, 10.7], [95.0, 1.0]]}')
