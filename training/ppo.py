@@ -160,7 +160,7 @@ class PPO:
         return self.pi
 
     def _clear(self) -> None:
-        keys = ("obs", "raw", "act", "logp", "val", "rew", "done", "valid", "start", "tgt")
+        keys = ("obs", "raw", "act", "logp", "val", "rew", "done", "valid", "start")
         self.buf: dict[str, list] = {k: [] for k in keys}
         self._start_state = None if self.state is None else (self.state[0].clone(), self.state[1].clone())
         self._starts_next = np.zeros(self.num_envs, bool)
@@ -202,8 +202,6 @@ class PPO:
         b["done"].append((terminated | truncated | ignore).astype(np.float64))
         b["valid"].append(~ignore)
         b["start"].append(self._starts_next.copy())
-        if self.teacher is not None:
-            b["tgt"].append(torch.as_tensor(self.teacher.commands(raw)))
         self._starts_next = np.zeros(self.num_envs, bool)
         if len(b["obs"]) < self.cfg.rollout:
             return None
@@ -225,12 +223,15 @@ class PPO:
         act, logp_old = torch.stack(b["act"]), torch.stack(b["logp"])
         valid = torch.as_tensor(np.stack(b["valid"]), dtype=torch.float32)
         starts = torch.as_tensor(np.stack(b["start"]))
-        tgt = torch.stack(b["tgt"]) if b.get("tgt") else None
         adv_t = torch.as_tensor(adv, dtype=torch.float32)
         ret_t = torch.as_tensor(ret, dtype=torch.float32)
         m = valid.bool()
         adv_t = (adv_t - adv_t[m].mean()) / (adv_t[m].std() + 1e-8)
         T, N = valid.shape
+        tgt = None  # the teacher's commands for the whole rollout, in one batch
+        if self.teacher is not None:
+            raw = np.stack(b["raw"])
+            tgt = torch.as_tensor(self.teacher.commands(raw.reshape(T * N, -1))).reshape(T, N, 2)
         last = 0.0
         for _ in range(c.epochs):
             if self.state is None:
