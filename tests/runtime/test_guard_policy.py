@@ -240,18 +240,14 @@ def test_recurrent_policy_state_is_carried_and_reset(tmp_path):
 
 def test_config_and_mission_errors_name_the_problem(tmp_path):
     c = tmp_path / "c.toml"
-    c.write_text("sysid = 245\nbogus = 1\n")
-    with pytest.raises(ValueError, match="unknown key"):
-        RuntimeConfig.load(c)
-    c.write_text("gps_max_age_s = -1\n")
-    with pytest.raises(ValueError, match="gps_max_age_s"):
-        RuntimeConfig.load(c)
-    c.write_text('shield_repair = "closest"\n')
-    with pytest.raises(ValueError, match="shield_repair='closest' must be one of nearest, best-q"):
-        RuntimeConfig.load(c)
-    c.write_text('shield_repair_continuous = "closest"\n')
-    with pytest.raises(ValueError, match="shield_repair_continuous='closest' must be one of ahead, nearest"):
-        RuntimeConfig.load(c)
+    for text, message in [("sysid = 245\nbogus = 1\n", "unknown key"),
+                          ("gps_max_age_s = -1\n", "gps_max_age_s"),
+                          ('shield_repair = "closest"\n', "shield_repair='closest' must be one of nearest, best-q"),
+                          ('shield_repair_continuous = "closest"\n',
+                           "shield_repair_continuous='closest' must be one of ahead, nearest")]:
+        c.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            RuntimeConfig.load(c)
     m = tmp_path / "m.json"
     m.write_text('{"targets": [[45.4, 10.7], [95.0, 1.0]]}')
     with pytest.raises(ValueError, match=r"targets\[1\]"):
