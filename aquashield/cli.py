@@ -343,8 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a policy; write ONNX, checkpoints, metrics and the shield index",
                        description="Epoch = episode; success rate = share of the last 100 episodes that reached "
                                    "the target. Ctrl-C and --resume continue from the last checkpoint.")
-    t.add_argument("--algo", required=True, choices=["rainbow", "ppo", "grainbow", "gppo", "per", "peppo"],
-                   help="rainbow/ppo, their GDRL variants grainbow/gppo, or the population-enhanced per/peppo")
+    t.add_argument("--algo", required=True, choices=["rainbow", "ppo", "grainbow", "gppo", "per", "peppo", "distill"],
+                   help="rainbow/ppo, their GDRL variants grainbow/gppo, or the population-enhanced per/peppo; "
+                        "distill: a continuous policy fitted to --teacher's commands by DAgger")
     t.add_argument("--arch", choices=["lstm", "mlp"], default="lstm",
                    help="lstm: 64 ReLU, LSTM 32, 64 ReLU (the paper); mlp: 2 x 64 ReLU (default: lstm)")
     t.add_argument("--seed", type=_non_negative_int, default=0, help="seed of weights and targets (default: 0)")
@@ -364,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: 30)")
     t.add_argument("--teacher", metavar="ONNX", help="ppo, gppo, peppo: a trained discrete policy (policy.onnx "
                    "of a per run, or policies/discrete.onnx) whose motor commands the learner is pulled towards "
-                   "on the states it visits (kickstarting)")
+                   "on the states it visits (kickstarting); distill: the policy to distil (required)")
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
     _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)

@@ -40,6 +40,7 @@ from aquashield.backend import LOCAL, Backend
 from aquashield.files import write_atomic
 from sim_fmu.contract import ActionMode
 from sim_fmu.vector_env import AquaticNavVectorEnv
+from training.distill import Distill, DistillConfig
 from training.errors import TrainError
 from training.export import check_export, export_policy, policy_metadata
 from training.nets import Arch, PolicyNet, QNet
@@ -61,6 +62,9 @@ class Algo(Enum):
     GPPO = "gppo"
     PER = "per"
     PEPPO = "peppo"
+    DISTILL = "distill"
+    """Not one of the paper's six: a continuous student fitted to a discrete teacher by
+    DAgger (:mod:`training.distill`)."""
 
     @property
     def value_based(self) -> bool:
@@ -110,6 +114,7 @@ class TrainConfig:
     rainbow: RainbowConfig = field(default_factory=RainbowConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
 
     def validate(self) -> None:
         if self.episodes < 1:
@@ -123,8 +128,11 @@ class TrainConfig:
         if self.workers < 1:
             raise ValueError(f"workers={self.workers} must be at least 1")
         if self.teacher is not None and self.algo.value_based:
-            raise ValueError(f"--teacher applies to the policy-gradient learners (ppo, gppo, peppo), not to "
-                             f"{self.algo.value}; drop it or train one of those")
+            raise ValueError(f"--teacher applies to the policy-gradient learners (ppo, gppo, peppo) and distill, "
+                             f"not to {self.algo.value}; drop it or train one of those")
+        if self.algo is Algo.DISTILL and self.teacher is None:
+            raise ValueError("--algo distill needs --teacher: the discrete policy ONNX to distil "
+                             "(policies/discrete.onnx, or a per run's policy.onnx)")
 
 
 _HERE = Path(__file__).resolve().parent
@@ -147,10 +155,12 @@ def git_commit(where: Path = _HERE) -> str:
     return head.stdout.strip() + ("-dirty" if dirty else "")
 
 
-def make_agent(cfg: TrainConfig) -> Rainbow | PPO:
+def make_agent(cfg: TrainConfig) -> Rainbow | PPO | Distill:
     if cfg.algo.value_based:
         return Rainbow(cfg.arch, cfg.num_envs, cfg.rainbow, cfg.seed)
     teacher = None if cfg.teacher is None else Teacher(cfg.teacher, cfg.ppo.motor_range)
+    if cfg.algo is Algo.DISTILL:
+        return Distill(cfg.arch, cfg.num_envs, cfg.distill, cfg.seed, teacher, cfg.ppo.motor_range)
     return PPO(cfg.arch, cfg.num_envs, cfg.ppo, cfg.seed, teacher)
 
 
@@ -438,7 +448,9 @@ class Trainer:
                    "commit": self.commit}
         teacher = getattr(self.agent, "teacher", None)
         if teacher is not None:
-            summary["teacher"] = teacher.describe() | {"weight": cfg.ppo.teacher_weight}
+            summary["teacher"] = teacher.describe() | (
+                {"dagger_iterations": self.agent.iterations} if cfg.algo is Algo.DISTILL
+                else {"weight": cfg.ppo.teacher_weight})
         if cfg.verify:
             summary["verification"] = self._verify(out / "policy.onnx")
         write_atomic(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
@@ -469,7 +481,7 @@ def verify_policy(model: Path, value_based: bool, scenario: str, timeout_s: floa
              "violation_estimate": None if r.estimate is None else r.estimate.value} for s, r in results]
 
 
-FIXED_ON_RESUME = {"rainbow": (), "ppo": (), "population": ("every", "workers")}
+FIXED_ON_RESUME = {"rainbow": (), "ppo": (), "distill": (), "population": ("every", "workers")}
 """Settings that a resumed run takes from its checkpoint (the agent's hyperparameters, which
 the command line does not set), except the fields named, which the command line does set."""
 
