@@ -77,6 +77,7 @@ class Distill:
         self.y = np.zeros((cfg.dataset, 2), np.float32)
         self.size = self.pos = 0
         self.episodes = self.iterations = 0
+        self.fit_due = False
         self.loss = float("nan")
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -96,9 +97,13 @@ class Distill:
     def begin_episodes(self, envs: np.ndarray) -> None:
         """Nothing to reset: the student is feed-forward and flies without noise."""
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, np.float32)
+        if self.fit_due:
+            self.fit()
+        with torch.no_grad():
+            return self._act(np.asarray(obs, np.float32))
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
         target = self.teacher.commands(obs)
         mean = self.pi(torch.as_tensor(obs))[0].numpy()
         self._last = (obs, target)
@@ -118,10 +123,13 @@ class Distill:
         self.size = min(cap, self.size + n)
 
     def end_episodes(self, n: int) -> None:
+        """At the end of an iteration the fit is due; it runs at the next :meth:`act`, so that
+        the policy kept (best-k) and checkpointed at that episode is the one that flew it,
+        and the fit's time counts in the training's wall-clock."""
         before = self.episodes
         self.episodes += n
         if self.episodes // self.cfg.update_every > before // self.cfg.update_every:
-            self.fit()
+            self.fit_due = True
 
     def fit(self) -> float:
         """Fits the student to the whole data set; the next iteration flies less of the teacher."""
@@ -138,6 +146,7 @@ class Distill:
                 loss.backward()
                 self.opt.step()
         self.iterations += 1
+        self.fit_due = False
         self.loss = float(loss.detach())
         return self.loss
 
@@ -151,7 +160,7 @@ class Distill:
     def state_dict(self) -> dict:
         return {"pi": self.pi.state_dict(), "opt": self.opt.state_dict(), "rng": self.rng.bit_generator.state,
                 "x": self.x[:self.size].copy(), "y": self.y[:self.size].copy(), "pos": self.pos,
-                "episodes": self.episodes, "iterations": self.iterations, "loss": self.loss}
+                "episodes": self.episodes, "iterations": self.iterations, "fit_due": self.fit_due, "loss": self.loss}
 
     def load_state_dict(self, d: dict) -> None:
         self.pi.load_state_dict(d["pi"])
@@ -160,3 +169,4 @@ class Distill:
         self.size = len(d["x"])
         self.x[:self.size], self.y[:self.size] = d["x"], d["y"]
         self.pos, self.episodes, self.iterations, self.loss = d["pos"], d["episodes"], d["iterations"], d["loss"]
+        self.fit_due = d["fit_due"]

@@ -1,0 +1,110 @@
+"""The DAgger learner (``--algo distill``): who flies, what it learns, what a run writes."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from runtime.policy import Policy
+from sim_fmu.vector_env import AquaticNavVectorEnv
+from training.distill import Distill, DistillConfig
+from training.errors import TrainError
+from training.nets import Arch
+from training.teacher import Teacher
+from training.train import Algo, TrainConfig, train
+
+from .test_train import _cfg, _rows
+
+ROOT = Path(__file__).resolve().parents[2]
+SHIPPED = ROOT / "policies" / "discrete.onnx"
+SMALL = DistillConfig(update_every=8, epochs=20, minibatch=256, dataset=20_000)
+
+
+def _teacher_flown_observations(steps: int, seed: int) -> np.ndarray:
+    """Observations of the training scenario along the teacher's own paths (held out)."""
+    teacher = Teacher(SHIPPED)
+    env = AquaticNavVectorEnv(4, "training", "continuous")
+    try:
+        obs, _ = env.reset(seed=seed)
+        seen = []
+        for _ in range(steps):
+            seen.append(obs)
+            obs = env.step(teacher.commands(obs))[0]
+    finally:
+        env.close()
+    return np.concatenate(seen)
+
+
+def test_the_first_iteration_flies_the_teacher_and_beta_then_halves():
+    teacher = Teacher(SHIPPED)
+    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=teacher)
+    obs = _teacher_flown_observations(5, seed=1)
+    np.testing.assert_array_equal(agent.act(obs), teacher.commands(obs))
+    no = np.zeros(len(obs), bool)
+    agent.observe(obs, None, None, None, no, no, no)
+    agent.end_episodes(SMALL.update_every)
+    assert agent.fit_due and agent.iterations == 0  # the fit runs at the next step
+    acts = agent.act(obs)
+    assert agent.iterations == 1 and agent.beta == 0.5 and not agent.fit_due
+    with torch.no_grad():
+        student = agent.pi(torch.as_tensor(obs))[0].numpy()
+    from_teacher = np.all(acts == teacher.commands(obs), axis=1)
+    from_student = np.all(acts == student, axis=1)
+    assert np.all(from_teacher | from_student)
+    assert 0.25 < from_teacher.mean() < 0.75  # 20 observations, beta 0.5
+
+
+def test_an_ignored_step_stays_out_of_the_data_set():
+    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(SHIPPED))
+    obs = _teacher_flown_observations(1, seed=2)
+    agent.act(obs)
+    agent.observe(obs, None, None, None, np.zeros(4, bool), np.zeros(4, bool), np.array([True, False, True, False]))
+    assert agent.size == 2
+    np.testing.assert_array_equal(agent.x[:2], obs[[1, 3]])
+
+
+def test_a_short_run_brings_the_student_near_the_teachers_commands(tmp_path):
+    held_out = _teacher_flown_observations(150, seed=123)
+    target = Teacher(SHIPPED).commands(held_out)
+    cfg = _cfg(Algo.DISTILL, tmp_path / "run", episodes=32, teacher=SHIPPED, distill=SMALL)
+    start = Distill(Arch.MLP, cfg.num_envs, SMALL, cfg.seed, Teacher(SHIPPED))
+    with torch.no_grad():
+        before = float(np.abs(start.pi(torch.as_tensor(held_out))[0].numpy() - target).sum(1).mean())
+    summary = train(cfg)
+    policy = Policy(tmp_path / "run" / "final.onnx", warmup=0)
+    after = float(np.mean([np.abs(policy.evaluate(o) - t).sum() for o, t in zip(held_out, target, strict=True)]))
+    assert after < 0.5 * before, (before, after)
+    assert summary["teacher"]["dagger_iterations"] == 3  # the fit due at the last episode has no step left
+
+
+def test_a_distilled_run_exports_a_continuous_policy_that_names_its_teacher_and_resumes_exactly(tmp_path):
+    whole = train(_cfg(Algo.DISTILL, tmp_path / "whole", episodes=16, teacher=SHIPPED, distill=SMALL))
+    assert whole["teacher"]["sha256"] == Teacher(SHIPPED).sha256
+    model = tmp_path / "whole" / "policy.onnx"
+    meta = {p.key: p.value for p in onnx.load(str(model)).metadata_props}
+    assert meta["aquashield.algorithm"] == "distill"
+    assert json.loads(meta["aquashield.action"])["kind"] == "continuous"
+    assert json.loads(meta["aquashield.teacher"])["sha256"] == whole["teacher"]["sha256"]
+    assert not Policy(model, warmup=0).discrete
+    cut = tmp_path / "cut"
+    train(_cfg(Algo.DISTILL, cut, episodes=8, teacher=SHIPPED, distill=SMALL))
+    resumed = train(replace(_cfg(Algo.DISTILL, cut, episodes=16, teacher=SHIPPED, distill=SMALL), resume=True))
+    assert resumed["steps"] == whole["steps"]
+    assert _rows(tmp_path / "whole" / "metrics.csv") == _rows(cut / "metrics.csv")
+    assert (tmp_path / "whole" / "final.onnx").read_bytes() == (cut / "final.onnx").read_bytes()
+
+
+def test_distill_refuses_a_missing_teacher_a_recurrent_student_and_bad_settings(tmp_path):
+    with pytest.raises(ValueError, match="--algo distill needs --teacher"):
+        TrainConfig(Algo.DISTILL, tmp_path).validate()
+    with pytest.raises(TrainError, match="--arch mlp"):
+        Distill(Arch.LSTM, 4, SMALL, seed=0, teacher=Teacher(SHIPPED))
+    for bad in ({"update_every": 0}, {"epochs": 0}, {"lr": 0.0}, {"beta_decay": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            DistillConfig(**bad)
