@@ -15,7 +15,9 @@ every observation goes into the aggregated data set with the teacher's command a
 label (the oldest leave it once it holds ``dataset`` rows). At the end of an iteration the
 student is fitted to all of it (``epochs`` passes of Adam on the squared distance), and
 beta is multiplied by ``beta_decay``: the first iteration is the teacher's alone, later
-ones more and more the student's.
+ones more and more the student's. Best-k candidates are kept only once beta is at most
+``candidate_beta`` (the fifth iteration on with the defaults): until then the success rate is
+mostly the teacher's, and a student kept for it may never have flown.
 """
 
 from __future__ import annotations
@@ -45,6 +47,9 @@ class DistillConfig:
     """Probability that a step flies the teacher's command in the first iteration."""
     beta_decay: float = 0.5
     """Factor on beta after each iteration."""
+    candidate_beta: float = 0.05
+    """Best-k candidates are kept only while beta is at most this: before, the success rate
+    measures the teacher's flying more than the student's."""
 
     def __post_init__(self):
         for name in ("update_every", "epochs", "minibatch", "dataset"):
@@ -52,9 +57,9 @@ class DistillConfig:
                 raise ValueError(f"distill.{name}={getattr(self, name)} must be at least 1")
         if not self.lr > 0:
             raise ValueError(f"distill.lr={self.lr} must be positive")
-        if not (0.0 <= self.beta_start <= 1.0 and 0.0 <= self.beta_decay <= 1.0):
-            raise ValueError(f"distill.beta_start={self.beta_start} and distill.beta_decay={self.beta_decay} "
-                             "must lie in [0, 1]")
+        for name in ("beta_start", "beta_decay", "candidate_beta"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"distill.{name}={getattr(self, name)} must lie in [0, 1]")
 
 
 class Distill:
@@ -88,6 +93,12 @@ class Distill:
     @property
     def beta(self) -> float:
         return self.cfg.beta_start * self.cfg.beta_decay ** self.iterations
+
+    @property
+    def flies_itself(self) -> bool:
+        """Whether the success rate now measures the student: the trainer keeps best-k
+        candidates only then."""
+        return self.beta <= self.cfg.candidate_beta
 
     @property
     def epsilon(self) -> float:

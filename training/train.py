@@ -347,7 +347,7 @@ class Trainer:
 
     def _keep_best(self) -> None:
         p, k = self.prog, self.cfg.best_k
-        if len(p.window) < min(WINDOW, self.cfg.episodes):
+        if len(p.window) < min(WINDOW, self.cfg.episodes) or not getattr(self.agent, "flies_itself", True):
             return
         sr = p.success_rate
         if len(p.best) >= k and sr < p.best[-1][0]:

@@ -105,6 +105,16 @@ def test_distill_refuses_a_missing_teacher_a_recurrent_student_and_bad_settings(
         TrainConfig(Algo.DISTILL, tmp_path).validate()
     with pytest.raises(TrainError, match="--arch mlp"):
         Distill(Arch.LSTM, 4, SMALL, seed=0, teacher=Teacher(SHIPPED))
-    for bad in ({"update_every": 0}, {"epochs": 0}, {"lr": 0.0}, {"beta_decay": 1.5}):
+    for bad in ({"update_every": 0}, {"epochs": 0}, {"lr": 0.0}, {"beta_decay": 1.5}, {"candidate_beta": -0.1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             DistillConfig(**bad)
+
+
+def test_best_k_candidates_are_kept_only_once_the_student_flies(tmp_path):
+    """While beta is high the success rate is the teacher's: no student is kept for it."""
+    early = train(_cfg(Algo.DISTILL, tmp_path / "early", episodes=16, teacher=SHIPPED, distill=SMALL))
+    assert early["best"] == [] and not list((tmp_path / "early" / "best").iterdir())
+    assert (tmp_path / "early" / "policy.onnx").read_bytes() == (tmp_path / "early" / "final.onnx").read_bytes()
+    kept = train(_cfg(Algo.DISTILL, tmp_path / "kept", episodes=16, teacher=SHIPPED,
+                      distill=replace(SMALL, candidate_beta=1.0)))
+    assert [b["episode"] for b in kept["best"]] == [16]
