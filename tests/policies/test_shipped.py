@@ -25,7 +25,9 @@ def test_index_and_provenance_match_the_model(name):
     for key in ("command", "commit", "seed", "episodes", "wall_clock_s", "test_scenario_targets_unshielded_env",
                 "test_scenario_targets_shielded_env"):
         assert key in prov, key
-    assert prov["algorithm"] == {"discrete": "per", "continuous": "peppo"}[name]
+    assert prov["algorithm"] == {"discrete": "per", "continuous": "distill"}[name]
+    if name == "continuous":  # distilled from the discrete policy shipped beside it
+        assert prov["teacher"]["sha256"] == hashlib.sha256((POLICIES / "discrete.onnx").read_bytes()).hexdigest()
     assert (POLICIES / f"{name}_report" / "report.md").exists()
 
 
