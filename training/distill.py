@@ -15,9 +15,10 @@ every observation goes into the aggregated data set with the teacher's command a
 label (the oldest leave it once it holds ``dataset`` rows). At the end of an iteration the
 student is fitted to all of it (``epochs`` passes of Adam on the squared distance), and
 beta is multiplied by ``beta_decay``: the first iteration is the teacher's alone, later
-ones more and more the student's. Best-k candidates are kept only once beta is at most
-``candidate_beta`` (the fifth iteration on with the defaults): until then the success rate is
-mostly the teacher's, and a student kept for it may never have flown.
+ones more and more the student's. Best-k candidates are kept, and the episodes to 95 %
+counted, only once beta is at most ``candidate_beta`` (from the sixth iteration on with the
+defaults): until then the success rate is mostly the teacher's, and a student kept for it
+may never have flown.
 """
 
 from __future__ import annotations
@@ -48,8 +49,8 @@ class DistillConfig:
     beta_decay: float = 0.5
     """Factor on beta after each iteration."""
     candidate_beta: float = 0.05
-    """Best-k candidates are kept only while beta is at most this: before, the success rate
-    measures the teacher's flying more than the student's."""
+    """Best-k candidates are kept, and the episodes to 95 % counted, only while beta is at
+    most this: before, the success rate measures the teacher's flying more than the student's."""
 
     def __post_init__(self):
         for name in ("update_every", "epochs", "minibatch", "dataset"):

@@ -282,7 +282,8 @@ class Trainer:
         p = self.prog
         p.episodes += 1
         p.window.append(1.0 if success else 0.0)
-        if p.episode_to_95 is None and len(p.window) == WINDOW and p.success_rate >= 0.95:
+        if (p.episode_to_95 is None and len(p.window) == WINDOW and p.success_rate >= 0.95
+                and getattr(self.agent, "flies_itself", True)):  # (distill: not while the teacher flies)
             p.episode_to_95, p.wall_to_95_s = p.episodes, p.wall_s
         eps = getattr(self.agent, "epsilon", float("nan"))
         self._metrics.writerow([p.episodes, e, int(success), int(collision), f"{p.returns[e]:.4f}", int(p.lengths[e]),

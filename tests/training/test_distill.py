@@ -118,3 +118,13 @@ def test_best_k_candidates_are_kept_only_once_the_student_flies(tmp_path):
     kept = train(_cfg(Algo.DISTILL, tmp_path / "kept", episodes=16, teacher=SHIPPED,
                       distill=replace(SMALL, candidate_beta=1.0)))
     assert [b["episode"] for b in kept["best"]] == [16]
+
+
+def test_episodes_to_95_count_only_once_the_student_flies(tmp_path):
+    teacher_only = replace(SMALL, update_every=1000)  # beta stays 1: the teacher flies every step
+    summary = train(_cfg(Algo.DISTILL, tmp_path / "t", episodes=100, teacher=SHIPPED, distill=teacher_only))
+    assert summary["final_success_rate"] >= 0.95  # the teacher's flying
+    assert summary["episodes_to_95"] is None
+    counted = train(_cfg(Algo.DISTILL, tmp_path / "c", episodes=100, teacher=SHIPPED,
+                         distill=replace(teacher_only, candidate_beta=1.0)))
+    assert counted["episodes_to_95"] == 100
