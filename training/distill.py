@@ -84,7 +84,6 @@ class Distill:
         self.size = self.pos = 0
         self.episodes = self.iterations = 0
         self.fit_due = False
-        self.loss = float("nan")
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
@@ -144,7 +143,8 @@ class Distill:
             self.fit_due = True
 
     def fit(self) -> float:
-        """Fits the student to the whole data set; the next iteration flies less of the teacher."""
+        """Fits the student to the whole data set; the next iteration flies less of the teacher.
+        Returns the last minibatch's loss."""
         c = self.cfg
         x, y = torch.as_tensor(self.x[:self.size]), torch.as_tensor(self.y[:self.size])
         loss = torch.zeros(())
@@ -159,8 +159,7 @@ class Distill:
                 self.opt.step()
         self.iterations += 1
         self.fit_due = False
-        self.loss = float(loss.detach())
-        return self.loss
+        return float(loss.detach())
 
     def policy_changed(self) -> None:
         """No population blends into a distilled student."""
@@ -172,7 +171,7 @@ class Distill:
     def state_dict(self) -> dict:
         return {"pi": self.pi.state_dict(), "opt": self.opt.state_dict(), "rng": self.rng.bit_generator.state,
                 "x": self.x[:self.size].copy(), "y": self.y[:self.size].copy(), "pos": self.pos,
-                "episodes": self.episodes, "iterations": self.iterations, "fit_due": self.fit_due, "loss": self.loss}
+                "episodes": self.episodes, "iterations": self.iterations, "fit_due": self.fit_due}
 
     def load_state_dict(self, d: dict) -> None:
         self.pi.load_state_dict(d["pi"])
@@ -180,5 +179,4 @@ class Distill:
         self.rng.bit_generator.state = d["rng"]
         self.size = len(d["x"])
         self.x[:self.size], self.y[:self.size] = d["x"], d["y"]
-        self.pos, self.episodes, self.iterations, self.loss = d["pos"], d["episodes"], d["iterations"], d["loss"]
-        self.fit_due = d["fit_due"]
+        self.pos, self.episodes, self.iterations, self.fit_due = d["pos"], d["episodes"], d["iterations"], d["fit_due"]
