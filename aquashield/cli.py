@@ -77,7 +77,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from training.population import PopulationConfig
     from training.train import Algo, TrainConfig, resume_settings, train
 
-    cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(args.arch), args.seed, args.episodes, args.num_envs,
+    arch = args.arch or ("mlp" if args.algo == "distill" else "lstm")  # distill fits a feed-forward student
+    cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(arch), args.seed, args.episodes, args.num_envs,
                       args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
                       args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
                       backend=_backend(args),
@@ -346,8 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--algo", required=True, choices=["rainbow", "ppo", "grainbow", "gppo", "per", "peppo", "distill"],
                    help="rainbow/ppo, their GDRL variants grainbow/gppo, or the population-enhanced per/peppo; "
                         "distill: a continuous policy fitted to --teacher's commands by DAgger")
-    t.add_argument("--arch", choices=["lstm", "mlp"], default="lstm",
-                   help="lstm: 64 ReLU, LSTM 32, 64 ReLU (the paper); mlp: 2 x 64 ReLU (default: lstm)")
+    t.add_argument("--arch", choices=["lstm", "mlp"],
+                   help="lstm: 64 ReLU, LSTM 32, 64 ReLU (the paper); mlp: 2 x 64 ReLU (default: lstm; mlp for "
+                        "distill, which fits only a feed-forward student)")
     t.add_argument("--seed", type=_non_negative_int, default=0, help="seed of weights and targets (default: 0)")
     t.add_argument("--episodes", type=_positive_int, default=2000, help="episode budget (default: 2000)")
     t.add_argument("--out", required=True, help="output folder")

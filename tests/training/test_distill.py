@@ -128,3 +128,14 @@ def test_episodes_to_95_count_only_once_the_student_flies(tmp_path):
     counted = train(_cfg(Algo.DISTILL, tmp_path / "c", episodes=100, teacher=SHIPPED,
                          distill=replace(teacher_only, candidate_beta=1.0)))
     assert counted["episodes_to_95"] == 100
+
+
+def test_the_command_line_trains_a_feed_forward_student_unless_told_otherwise(tmp_path, capsys):
+    from aquashield.cli import main
+
+    common = ["train", "--algo", "distill", "--teacher", str(SHIPPED), "--episodes", "4", "--num-envs", "2",
+              "--no-verify"]
+    assert main([*common, "--out", str(tmp_path / "run")]) == 0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["arch"] == "mlp"
+    assert main([*common, "--arch", "lstm", "--out", str(tmp_path / "lstm")]) == 2
+    assert "--arch mlp" in capsys.readouterr().err
