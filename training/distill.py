@@ -66,16 +66,15 @@ class DistillConfig:
 class Distill:
     """The DAgger learner, with the trainer's agent interface (act, observe, end_episodes)."""
 
-    def __init__(self, arch: Arch, num_envs: int, cfg: DistillConfig, seed: int, teacher: Teacher | None,
+    def __init__(self, arch: Arch, num_envs: int, cfg: DistillConfig, seed: int, teacher: Teacher,
                  motor_range: tuple[float, float] = (-1.0, 1.0)):
-        if teacher is None:
-            raise TrainError("--algo distill needs --teacher: the discrete policy ONNX to distil "
-                             "(policies/discrete.onnx, or a per run's policy.onnx)")
+        """``num_envs`` is the trainer's agent interface; a feed-forward student without noise
+        keeps nothing per boat. A missing teacher is refused by ``TrainConfig.validate``."""
         if arch is not Arch.MLP:
             raise TrainError(f"--algo distill fits a feed-forward student (--arch mlp), not --arch {arch.value}: "
                              "its data set holds single observations, not sequences")
         torch.manual_seed(seed)
-        self.cfg, self.num_envs, self.teacher = cfg, num_envs, teacher
+        self.cfg, self.teacher = cfg, teacher
         self.pi = PolicyNet(arch, motor_range=motor_range)
         self.opt = torch.optim.Adam(self.pi.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(seed)
