@@ -137,48 +137,60 @@ class ShieldGuard:
         v.replaced, v.reason = True, f"action {action} forbidden by {', '.join(v.in_force)}; took {best}"
         return best, v
 
-    def _violates(self, clauses: list[dict], y: np.ndarray) -> bool:
-        return any(np.all(np.asarray(c["C"]) @ y <= np.asarray(c["d"])) for c in clauses)
-
-    def _ahead(self, y: np.ndarray, motors: np.ndarray, clauses: list[dict]) -> np.ndarray:
-        """The repaired command ``y`` moved ahead on both motors alike until its stronger motor
-        is as far ahead as the policy's stronger one, if that stays in range and obeys."""
-        shift = float(np.max(motors)) - float(np.max(y))
-        if shift <= 0.0:
-            return y
-        moved = y + shift
-        if np.max(moved) > self.motor_range[1] or self._violates(clauses, moved):
-            return y
-        return moved
-
     def check_continuous(self, motors: np.ndarray, trees: list) -> tuple[np.ndarray, Verdict]:
         v = Verdict([t.property for t in trees])
         clauses = [c for t in trees for c in t.clauses]
-        if not clauses or not self._violates(clauses, motors):
+        if not clauses or not violates(clauses, motors):
             return motors, v
-        # Candidates: for each combination of one row per violated clause, the nearest point
-        # of the box where each chosen row exceeds its bound by the margin (alternating
-        # projections onto the half-planes and the box converge quickly in 2-D).
-        rows = [[(np.asarray(r, float), float(d)) for r, d in zip(c["C"], c["d"], strict=True)] for c in clauses]
-        best, best_d = None, np.inf
-        for choice in itertools.product(*rows):
-            y = motors.astype(float).copy()
-            for _ in range(50):
-                for r, d in choice:
-                    gap = d + self.margin - r @ y
-                    if gap > 0:
-                        y = y + gap * r / (r @ r)
-                y = np.clip(y, *self.motor_range)
-            if not self._violates(clauses, y):
-                dist = float(np.linalg.norm(y - motors))
-                if dist < best_d:
-                    best, best_d = y, dist
+        best = repair_continuous(motors, clauses, self.motor_range, self.margin, self.continuous_repair)
         if best is None:
             v.reason = "no motor command satisfies " + ", ".join(v.in_force)
             return motors, v
-        if self.continuous_repair == "ahead":
-            best = self._ahead(best, motors, clauses)
         v.replaced = True
         v.reason = (f"motors {np.round(motors, 3).tolist()} break {', '.join(v.in_force)}; "
                     f"took {np.round(best, 3).tolist()}")
         return best, v
+
+
+def violates(clauses: list[dict], y: np.ndarray) -> bool:
+    """Whether the command ``y`` lies inside one of the violation ``clauses`` (``C y <= d``, every row)."""
+    return any(np.all(np.asarray(c["C"]) @ y <= np.asarray(c["d"])) for c in clauses)
+
+
+def repair_continuous(motors: np.ndarray, clauses: list[dict], motor_range: tuple[float, float], margin: float,
+                      rule: str = "ahead") -> np.ndarray | None:
+    """The command that replaces ``motors`` where it breaks ``clauses`` (see the module
+    docstring): the nearest command in ``motor_range`` that breaks every clause by ``margin``,
+    then, with ``rule="ahead"``, moved ahead on both motors alike. None where no command obeys."""
+    # Candidates: for each combination of one row per violated clause, the nearest point
+    # of the box where each chosen row exceeds its bound by the margin (alternating
+    # projections onto the half-planes and the box converge quickly in 2-D).
+    rows = [[(np.asarray(r, float), float(d)) for r, d in zip(c["C"], c["d"], strict=True)] for c in clauses]
+    best, best_d = None, np.inf
+    for choice in itertools.product(*rows):
+        y = motors.astype(float).copy()
+        for _ in range(50):
+            for r, d in choice:
+                gap = d + margin - r @ y
+                if gap > 0:
+                    y = y + gap * r / (r @ r)
+            y = np.clip(y, *motor_range)
+        if not violates(clauses, y):
+            dist = float(np.linalg.norm(y - motors))
+            if dist < best_d:
+                best, best_d = y, dist
+    if best is not None and rule == "ahead":
+        best = _ahead(best, motors, clauses, motor_range)
+    return best
+
+
+def _ahead(y: np.ndarray, motors: np.ndarray, clauses: list[dict], motor_range: tuple[float, float]) -> np.ndarray:
+    """The repaired command ``y`` moved ahead on both motors alike until its stronger motor
+    is as far ahead as the policy's stronger one, if that stays in range and obeys."""
+    shift = float(np.max(motors)) - float(np.max(y))
+    if shift <= 0.0:
+        return y
+    moved = y + shift
+    if np.max(moved) > motor_range[1] or violates(clauses, moved):
+        return y
+    return moved

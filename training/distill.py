@@ -9,6 +9,17 @@ continuous learners' policy network (:class:`training.nets.PolicyNet`, feed-forw
 result is a continuous policy of the ONNX contract like PPO's, exported, kept by best-k and
 verified the same way.
 
+Labels obey the safety properties the policy is verified against (``properties``, the
+paper's continuous Θ0-Θ2): wherever an observation lies in a property's input box, the
+teacher's command that breaks it is repaired by the runtime shield's own rule
+(:func:`runtime.guard.repair_continuous`) until it obeys by ``property_margin``. Each fit
+also draws ``property_samples`` observations uniformly from every property box, which carry
+no label: on them the loss adds ``property_weight`` times a hinge, the distance by which the
+student's command falls short of obeying the property by the margin (zero where it does).
+The student learns the properties over the whole box, not only on the states it visits: it
+needs its shield less, and the verifier's sampled violation falls from tens of per cent to
+a fraction of one (docs/training.md).
+
 One iteration is ``update_every`` episodes. In each control step every boat flies the
 teacher's command with probability beta, else the student's mean (no exploration noise);
 every observation goes into the aggregated data set with the teacher's command as its
@@ -28,6 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from runtime.guard import repair_continuous, violates
+from shield.spec import Spec
 from sim_fmu.contract import N_OBS
 from training.errors import TrainError
 from training.nets import Arch, PolicyNet
@@ -48,6 +61,14 @@ class DistillConfig:
     """Probability that a step flies the teacher's command in the first iteration."""
     beta_decay: float = 0.5
     """Factor on beta after each iteration."""
+    property_samples: int = 20_000
+    """Observations drawn uniformly from each property's input box for every fit, where the
+    loss asks the student to obey (0: the visited observations alone)."""
+    property_margin: float = 0.1
+    """How far inside the obeying side repaired labels lie and the hinge asks the student to
+    be (in the units of the property's motor clauses; the runtime's shield repairs by 1e-3)."""
+    property_weight: float = 1.0
+    """Weight of the hinge on the box samples beside the squared distance to the labels."""
     candidate_beta: float = 0.05
     """Best-k candidates are kept, and the episodes to 95 % counted, only while beta is at
     most this: before, the success rate measures the teacher's flying more than the student's."""
@@ -56,6 +77,12 @@ class DistillConfig:
         for name in ("update_every", "epochs", "minibatch", "dataset"):
             if getattr(self, name) < 1:
                 raise ValueError(f"distill.{name}={getattr(self, name)} must be at least 1")
+        if self.property_samples < 0:
+            raise ValueError(f"distill.property_samples={self.property_samples} must be at least 0")
+        if not 0.0 < self.property_margin < 1.0:
+            raise ValueError(f"distill.property_margin={self.property_margin} must lie in (0, 1)")
+        if not self.property_weight >= 0.0:
+            raise ValueError(f"distill.property_weight={self.property_weight} must be at least 0")
         if not self.lr > 0:
             raise ValueError(f"distill.lr={self.lr} must be positive")
         for name in ("beta_start", "beta_decay", "candidate_beta"):
@@ -67,14 +94,22 @@ class Distill:
     """The DAgger learner, with the trainer's agent interface (act, observe, end_episodes)."""
 
     def __init__(self, arch: Arch, num_envs: int, cfg: DistillConfig, seed: int, teacher: Teacher,
-                 motor_range: tuple[float, float] = (-1.0, 1.0)):
+                 motor_range: tuple[float, float] = (-1.0, 1.0), properties: list[Spec] = ()):
         """``num_envs`` is the trainer's agent interface; a feed-forward student without noise
-        keeps nothing per boat. A missing teacher is refused by ``TrainConfig.validate``."""
+        keeps nothing per boat. A missing teacher is refused by ``TrainConfig.validate``.
+        ``properties`` (continuous decision properties over the two motors) are the ones the
+        labels obey."""
         if arch is not Arch.MLP:
             raise TrainError(f"--algo distill fits a feed-forward student (--arch mlp), not --arch {arch.value}: "
                              "its data set holds single observations, not sequences")
+        bad = [p.name for p in properties if p.n_outputs != 2 or p.forbidden_actions]
+        if bad:
+            raise TrainError(f"distill: properties {bad} are not over the two motor powers; the labels obey "
+                             "continuous properties (shield/properties/paper_continuous.toml)")
         torch.manual_seed(seed)
-        self.cfg, self.teacher = cfg, teacher
+        self.cfg, self.teacher, self.motor_range = cfg, teacher, motor_range
+        self.properties = list(properties)
+        self._clauses = [[{"C": c.C, "d": c.d} for c in p.clauses] for p in self.properties]
         self.pi = PolicyNet(arch, motor_range=motor_range)
         self.opt = torch.optim.Adam(self.pi.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(seed)
@@ -113,8 +148,51 @@ class Distill:
         with torch.no_grad():
             return self._act(np.asarray(obs, np.float32))
 
+    def labels(self, obs: np.ndarray) -> np.ndarray:
+        """The teacher's commands for ``obs`` (B, 17); where a command breaks a property whose
+        input box holds its observation, it is repaired (the runtime shield's rule) to obey
+        every such property by the margin."""
+        y = self.teacher.commands(obs).astype(np.float64)
+        inside = np.zeros((len(obs), len(self.properties)), bool)
+        for k, p in enumerate(self.properties):
+            for lo, hi in p.boxes:
+                inside[:, k] |= np.all((obs >= lo) & (obs <= hi), axis=1)
+        for i in np.flatnonzero(inside.any(axis=1)):
+            clauses = [c for k in np.flatnonzero(inside[i]) for c in self._clauses[k]]
+            if violates(clauses, y[i]):
+                fixed = repair_continuous(y[i], clauses, self.motor_range, self.cfg.property_margin)
+                if fixed is not None:
+                    y[i] = fixed
+        return y.astype(np.float32)
+
+    def _box_samples(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``property_samples`` observations drawn uniformly from each property box, and the
+        index of the property each belongs to."""
+        n = self.cfg.property_samples
+        xs, ks = [], []
+        for k, p in enumerate(self.properties):
+            for lo, hi in p.boxes:
+                xs.append(self.rng.uniform(lo, hi, (n, N_OBS)).astype(np.float32))
+                ks.append(np.full(n, k))
+        if not n or not xs:
+            return torch.zeros((0, N_OBS)), torch.zeros(0, dtype=torch.long)
+        return torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ks))
+
+    def hinge(self, y: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """Per sample, how far the commands ``y`` (B, 2) fall short of obeying property ``k``
+        (B,) by the margin: for each violation clause, the least shortfall over its rows (one
+        row past its bound breaks the clause), summed over the clauses."""
+        out = torch.zeros(len(y))
+        m = self.cfg.property_margin
+        for j, p in enumerate(self.properties):
+            sel = (k == j).float()
+            for c in p.clauses:
+                C, d = torch.as_tensor(c.C, dtype=torch.float32), torch.as_tensor(c.d, dtype=torch.float32)
+                out = out + sel * torch.relu(d + m - y @ C.T).min(dim=-1).values
+        return out
+
     def _act(self, obs: np.ndarray) -> np.ndarray:
-        target = self.teacher.commands(obs)
+        target = self.labels(obs)
         mean = self.pi(torch.as_tensor(obs))[0].numpy()
         self._last = (obs, target)
         teach = self.rng.random(len(obs)) < self.beta
@@ -146,6 +224,7 @@ class Distill:
         Returns the last minibatch's loss."""
         c = self.cfg
         x, y = torch.as_tensor(self.x[:self.size]), torch.as_tensor(self.y[:self.size])
+        bx, bk = self._box_samples()
         loss = torch.zeros(())
         for _ in range(c.epochs):
             perm = torch.as_tensor(self.rng.permutation(self.size))
@@ -153,6 +232,9 @@ class Distill:
                 j = perm[k:k + c.minibatch]
                 mean, _ = self.pi(x[j])
                 loss = ((mean - y[j]) ** 2).sum(-1).mean()
+                if len(bx) and c.property_weight:
+                    b = torch.as_tensor(self.rng.integers(0, len(bx), c.minibatch))
+                    loss = loss + c.property_weight * self.hinge(self.pi(bx[b])[0], bk[b]).mean()
                 self.opt.zero_grad()
                 loss.backward()
                 self.opt.step()
@@ -179,3 +261,4 @@ class Distill:
         self.size = len(d["x"])
         self.x[:self.size], self.y[:self.size] = d["x"], d["y"]
         self.pos, self.episodes, self.iterations, self.fit_due = d["pos"], d["episodes"], d["iterations"], d["fit_due"]
+

@@ -160,7 +160,10 @@ def make_agent(cfg: TrainConfig) -> Rainbow | PPO | Distill:
         return Rainbow(cfg.arch, cfg.num_envs, cfg.rainbow, cfg.seed)
     teacher = None if cfg.teacher is None else Teacher(cfg.teacher, cfg.ppo.motor_range)
     if cfg.algo is Algo.DISTILL:
-        return Distill(cfg.arch, cfg.num_envs, cfg.distill, cfg.seed, teacher, cfg.ppo.motor_range)
+        from shield.spec import load_decision_properties
+
+        return Distill(cfg.arch, cfg.num_envs, cfg.distill, cfg.seed, teacher, cfg.ppo.motor_range,
+                       load_decision_properties(PROPERTIES / "paper_continuous.toml"))
     return PPO(cfg.arch, cfg.num_envs, cfg.ppo, cfg.seed, teacher)
 
 
@@ -487,6 +490,10 @@ FIXED_ON_RESUME = {"rainbow": (), "ppo": (), "distill": (), "population": ("ever
 the command line does not set), except the fields named, which the command line does set."""
 
 
+LEGACY_ON_RESUME = {"distill": {"property_samples": 0}}
+"""Settings added since a checkpoint was written, with the value its run had without them."""
+
+
 def resume_settings(cfg: TrainConfig) -> tuple[TrainConfig, list[str]]:
     """``cfg`` with the learner's and the population's settings of the checkpoint in
     ``cfg.out``, so that ``--resume`` continues a run with the settings it started with
@@ -503,6 +510,7 @@ def resume_settings(cfg: TrainConfig) -> tuple[TrainConfig, list[str]]:
         mine, saved = getattr(cfg, group), theirs.get(group)
         if not isinstance(saved, dict):
             continue
+        saved = LEGACY_ON_RESUME.get(group, {}) | saved
         known = {f.name for f in fields(mine)}
         update = {k: v for k, v in saved.items() if k in known and k not in keep and getattr(mine, k) != v}
         if update:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from runtime.daemon import RuntimeConfig, load_mission
-from runtime.guard import ShieldGuard
+from runtime.guard import ShieldGuard, violates
 from runtime.policy import Policy, PolicyError
 from runtime.reference_policy import write_reference_policy
 from shield.index import IndexTree, ShieldIndex
@@ -110,11 +110,11 @@ def test_continuous_guard_moves_to_the_nearest_allowed_command(low):
     grid = np.array(list(itertools.product(np.linspace(low, 1, 201), repeat=2)))
     for name, clauses in _paper_clauses().items():
         g = _continuous_guard(name, low, "nearest")
-        ok = ~np.array([g._violates(clauses, y) for y in grid])
+        ok = ~np.array([violates(clauses, y) for y in grid])
         for _ in range(20):
             y = rng.uniform(low, 1, 2)
             out, v = g.check_continuous(y, g.index.trees)
-            assert not g._violates(clauses, out) and np.all((out >= low) & (out <= 1))
+            assert not violates(clauses, out) and np.all((out >= low) & (out <= 1))
             if v.replaced:
                 best = np.min(np.linalg.norm(grid[ok] - y, axis=1))
                 assert np.linalg.norm(out - y) <= best + 0.01, (name, y, out)
@@ -131,7 +131,7 @@ def test_the_ahead_repair_is_the_nearest_command_moved_ahead_to_the_policys_forw
             y = rng.uniform(low, 1, 2)
             out, v = ahead.check_continuous(y, ahead.index.trees)
             base, _ = nearest.check_continuous(y, nearest.index.trees)
-            assert not ahead._violates(clauses, out) and np.all((out >= low) & (out <= 1))
+            assert not violates(clauses, out) and np.all((out >= low) & (out <= 1))
             shift = out - base
             assert shift[0] == pytest.approx(shift[1]) and shift[0] >= -1e-12  # the same, ahead, on both motors
             if v.replaced and max(base) < max(y):  # moved up to the policy's stronger forward motor, or not at all
