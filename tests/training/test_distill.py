@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -11,19 +11,42 @@ import onnx
 import pytest
 import torch
 
+from runtime.guard import violates
 from runtime.policy import Policy
+from shield.spec import load_decision_properties
 from sim_fmu.vector_env import AquaticNavVectorEnv
 from training.distill import Distill, DistillConfig
 from training.errors import TrainError
 from training.nets import Arch
 from training.teacher import Teacher
-from training.train import Algo, TrainConfig, train
+from training.train import Algo, TrainConfig, resume_settings, train
 
 from .test_train import _cfg, _rows
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "policies" / "discrete.onnx"
-SMALL = DistillConfig(update_every=8, epochs=20, minibatch=256, dataset=20_000)
+SMALL = DistillConfig(update_every=8, epochs=20, minibatch=256, dataset=20_000, property_samples=2000)
+PROPERTIES = ROOT / "shield" / "properties"
+CONTINUOUS = load_decision_properties(PROPERTIES / "paper_continuous.toml")
+
+
+def _box_points(spec, n: int, seed: int) -> np.ndarray:
+    lo, hi = spec.boxes[0]
+    return np.random.default_rng(seed).uniform(lo, hi, (n, len(lo))).astype(np.float32)
+
+
+def _clauses(spec) -> list[dict]:
+    return [{"C": c.C, "d": c.d} for c in spec.clauses]
+
+
+def _violation(agent: Distill, n: int = 3000) -> list[float]:
+    """Share of uniform points of each property box where the student's command breaks it."""
+    out = []
+    for k, spec in enumerate(CONTINUOUS):
+        with torch.no_grad():
+            y = agent.pi(torch.as_tensor(_box_points(spec, n, seed=100 + k)))[0].numpy()
+        out.append(float(np.mean([violates(_clauses(spec), r) for r in y])))
+    return out
 
 
 def _teacher_flown_observations(steps: int, seed: int) -> np.ndarray:
@@ -139,3 +162,66 @@ def test_the_command_line_trains_a_feed_forward_student_unless_told_otherwise(tm
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["arch"] == "mlp"
     assert main([*common, "--arch", "lstm", "--out", str(tmp_path / "lstm")]) == 2
     assert "--arch mlp" in capsys.readouterr().err
+
+
+def test_labels_obey_each_continuous_property_by_the_margin_inside_its_box():
+    teacher = Teacher(SHIPPED)
+    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=teacher, properties=CONTINUOUS)
+    for k, spec in enumerate(CONTINUOUS):
+        x = _box_points(spec, 300, seed=k)
+        raw, labels = teacher.commands(x), agent.labels(x)
+        broke = np.array([violates(_clauses(spec), r) for r in raw])
+        assert broke.any(), spec.name  # the teacher breaks every property somewhere in its box
+        assert not any(violates(_clauses(spec), y) for y in labels)
+        short = agent.hinge(torch.as_tensor(labels[broke]), torch.full((int(broke.sum()),), k)).numpy()
+        assert np.all(short < 1e-3), spec.name  # repaired ones obey by the margin
+        np.testing.assert_array_equal(labels[~broke], raw[~broke])  # the others are the teacher's
+    away = _teacher_flown_observations(5, seed=3)  # open water: in no property's box
+    away = away[~np.any([np.all((away >= s.boxes[0][0]) & (away <= s.boxes[0][1]), 1) for s in CONTINUOUS], 0)]
+    assert len(away)
+    np.testing.assert_array_equal(agent.labels(away), teacher.commands(away))
+
+
+def test_the_hinge_is_the_shortfall_from_obeying_by_the_margin():
+    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(SHIPPED), properties=CONTINUOUS)
+    names = [s.name for s in CONTINUOUS]
+    # theta0 asks left - right > 0.2, by the margin 0.1: at least 0.3.
+    y = torch.tensor([[0.0, 0.0], [0.3, 0.1], [1.0, 0.5]])
+    k = torch.full((3,), names.index("theta0"))
+    np.testing.assert_allclose(agent.hinge(y, k).numpy(), [0.3, 0.1, 0.0], atol=1e-6)
+    # theta2 asks |left - right| < 0.2, by the margin: at most 0.1 either way.
+    y = torch.tensor([[0.0, 0.0], [0.5, 0.2], [0.1, 0.5]])
+    k = torch.full((3,), names.index("theta2"))
+    np.testing.assert_allclose(agent.hinge(y, k).numpy(), [0.0, 0.2, 0.3], atol=1e-6)
+
+
+def test_box_samples_teach_the_student_to_obey_where_it_never_flew():
+    teacher = Teacher(SHIPPED)
+    flown = _teacher_flown_observations(300, seed=5)
+    fitted = []
+    for samples in (0, 4000):
+        agent = Distill(Arch.MLP, 4, replace(SMALL, property_samples=samples), seed=0, teacher=teacher,
+                        properties=CONTINUOUS)
+        agent._add(flown, agent.labels(flown))
+        agent.fit()
+        fitted.append(_violation(agent))
+    without, with_samples = np.mean(fitted[0]), np.mean(fitted[1])
+    assert with_samples < 0.5 * without, fitted
+
+
+def test_distill_refuses_properties_that_are_not_over_the_motors_and_bad_property_settings():
+    with pytest.raises(TrainError, match="paper_continuous"):
+        Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(SHIPPED),
+                properties=load_decision_properties(PROPERTIES / "paper_discrete.toml"))
+    for bad in ({"property_samples": -1}, {"property_margin": 0.0}, {"property_weight": -1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            DistillConfig(**bad)
+
+
+def test_a_checkpoint_from_before_the_box_samples_resumes_without_them(tmp_path):
+    (tmp_path / "run").mkdir()
+    before = {k: v for k, v in asdict(DistillConfig()).items() if k != "property_samples"}
+    torch.save({"config": {"distill": before}}, tmp_path / "run" / "checkpoint.pt")
+    cfg, taken = resume_settings(TrainConfig(Algo.DISTILL, tmp_path / "run", teacher=SHIPPED, resume=True))
+    assert cfg.distill.property_samples == 0
+    assert taken == ["distill.property_samples=0 (default now 20000)"]
