@@ -61,6 +61,9 @@ class DistillConfig:
     """Probability that a step flies the teacher's command in the first iteration."""
     beta_decay: float = 0.5
     """Factor on beta after each iteration."""
+    obey_properties: bool = True
+    """Labels repaired to obey the properties and the hinge on their boxes; False is the plain
+    DAgger of the runs before them (a checkpoint written then resumes so)."""
     property_samples: int = 20_000
     """Observations drawn uniformly from each property's input box for every fit, where the
     loss asks the student to obey (0: the visited observations alone)."""
@@ -108,7 +111,7 @@ class Distill:
                              "continuous properties (shield/properties/paper_continuous.toml)")
         torch.manual_seed(seed)
         self.cfg, self.teacher, self.motor_range = cfg, teacher, motor_range
-        self.properties = list(properties)
+        self.properties = list(properties) if cfg.obey_properties else []
         self._clauses = [[{"C": c.C, "d": c.d} for c in p.clauses] for p in self.properties]
         self.pi = PolicyNet(arch, motor_range=motor_range)
         self.opt = torch.optim.Adam(self.pi.parameters(), lr=cfg.lr)

@@ -490,7 +490,7 @@ FIXED_ON_RESUME = {"rainbow": (), "ppo": (), "distill": (), "population": ("ever
 the command line does not set), except the fields named, which the command line does set."""
 
 
-LEGACY_ON_RESUME = {"distill": {"property_samples": 0}}
+LEGACY_ON_RESUME = {"distill": {"obey_properties": False}}
 """Settings added since a checkpoint was written, with the value its run had without them."""
 
 

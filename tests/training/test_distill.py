@@ -218,10 +218,15 @@ def test_distill_refuses_properties_that_are_not_over_the_motors_and_bad_propert
             DistillConfig(**bad)
 
 
-def test_a_checkpoint_from_before_the_box_samples_resumes_without_them(tmp_path):
+def test_a_checkpoint_from_before_the_properties_resumes_without_them(tmp_path):
     (tmp_path / "run").mkdir()
-    before = {k: v for k, v in asdict(DistillConfig()).items() if k != "property_samples"}
+    new = ("obey_properties", "property_samples", "property_margin", "property_weight")
+    before = {k: v for k, v in asdict(DistillConfig()).items() if k not in new}
     torch.save({"config": {"distill": before}}, tmp_path / "run" / "checkpoint.pt")
     cfg, taken = resume_settings(TrainConfig(Algo.DISTILL, tmp_path / "run", teacher=SHIPPED, resume=True))
-    assert cfg.distill.property_samples == 0
-    assert taken == ["distill.property_samples=0 (default now 20000)"]
+    assert not cfg.distill.obey_properties
+    assert taken == ["distill.obey_properties=False (default now True)"]
+    plain = Distill(Arch.MLP, 4, cfg.distill, seed=0, teacher=Teacher(SHIPPED), properties=CONTINUOUS)
+    x = _box_points(CONTINUOUS[0], 50, seed=9)
+    np.testing.assert_array_equal(plain.labels(x), Teacher(SHIPPED).commands(x))  # no repair, no box samples
+    assert len(plain._box_samples()[0]) == 0
