@@ -57,6 +57,14 @@ class Spec:
             start += len(c.d)
         return np.vstack([c.C for c in self.clauses]), np.concatenate([c.d for c in self.clauses]), rows
 
+    def contains(self, x: np.ndarray) -> np.ndarray:
+        """Which inputs (B, n) lie in the input region (the union of the boxes)."""
+        x = np.atleast_2d(x)
+        inside = np.zeros(x.shape[0], bool)
+        for lo, hi in self.boxes:
+            inside |= ((x >= lo) & (x <= hi)).all(axis=1)
+        return inside
+
     def is_counterexample(self, y: np.ndarray) -> np.ndarray:
         """Which outputs (B, m) satisfy the unsafe condition."""
         y = np.atleast_2d(y)

@@ -34,12 +34,13 @@ may never have flown.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from runtime.guard import repair_continuous, violates
+from runtime.guard import repair_continuous
 from shield.spec import Spec
 from sim_fmu.contract import N_OBS
 from training.errors import TrainError
@@ -97,7 +98,7 @@ class Distill:
     """The DAgger learner, with the trainer's agent interface (act, observe, end_episodes)."""
 
     def __init__(self, arch: Arch, num_envs: int, cfg: DistillConfig, seed: int, teacher: Teacher,
-                 motor_range: tuple[float, float] = (-1.0, 1.0), properties: list[Spec] = ()):
+                 motor_range: tuple[float, float] = (-1.0, 1.0), properties: Sequence[Spec] = ()):
         """``num_envs`` is the trainer's agent interface; a feed-forward student without noise
         keeps nothing per boat. A missing teacher is refused by ``TrainConfig.validate``.
         ``properties`` (continuous decision properties over the two motors) are the ones the
@@ -112,7 +113,9 @@ class Distill:
         torch.manual_seed(seed)
         self.cfg, self.teacher, self.motor_range = cfg, teacher, motor_range
         self.properties = list(properties) if cfg.obey_properties else []
-        self._clauses = [[{"C": c.C, "d": c.d} for c in p.clauses] for p in self.properties]
+        self._clauses = [[{"C": c.C, "d": c.d} for c in p.clauses] for p in self.properties]  # the repair's form
+        self._hinge_clauses = [[(torch.as_tensor(c.C, dtype=torch.float32), torch.as_tensor(c.d, dtype=torch.float32))
+                                for c in p.clauses] for p in self.properties]
         self.pi = PolicyNet(arch, motor_range=motor_range)
         self.opt = torch.optim.Adam(self.pi.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(seed)
@@ -155,17 +158,17 @@ class Distill:
         """The teacher's commands for ``obs`` (B, 17); where a command breaks a property whose
         input box holds its observation, it is repaired (the runtime shield's rule) to obey
         every such property by the margin."""
-        y = self.teacher.commands(obs).astype(np.float64)
-        inside = np.zeros((len(obs), len(self.properties)), bool)
-        for k, p in enumerate(self.properties):
-            for lo, hi in p.boxes:
-                inside[:, k] |= np.all((obs >= lo) & (obs <= hi), axis=1)
-        for i in np.flatnonzero(inside.any(axis=1)):
+        y = self.teacher.commands(obs)
+        if not self.properties:
+            return y
+        y = y.astype(np.float64)
+        inside = np.stack([p.contains(obs) for p in self.properties], axis=1)
+        broken = np.stack([p.is_counterexample(y) for p in self.properties], axis=1) & inside
+        for i in np.flatnonzero(broken.any(axis=1)):
             clauses = [c for k in np.flatnonzero(inside[i]) for c in self._clauses[k]]
-            if violates(clauses, y[i]):
-                fixed = repair_continuous(y[i], clauses, self.motor_range, self.cfg.property_margin)
-                if fixed is not None:
-                    y[i] = fixed
+            fixed = repair_continuous(y[i], clauses, self.motor_range, self.cfg.property_margin)
+            if fixed is not None:
+                y[i] = fixed
         return y.astype(np.float32)
 
     def _box_samples(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -187,10 +190,9 @@ class Distill:
         row past its bound breaks the clause), summed over the clauses."""
         out = torch.zeros(len(y))
         m = self.cfg.property_margin
-        for j, p in enumerate(self.properties):
+        for j, clauses in enumerate(self._hinge_clauses):
             sel = (k == j).float()
-            for c in p.clauses:
-                C, d = torch.as_tensor(c.C, dtype=torch.float32), torch.as_tensor(c.d, dtype=torch.float32)
+            for C, d in clauses:
                 out = out + sel * torch.relu(d + m - y @ C.T).min(dim=-1).values
         return out
 
@@ -264,4 +266,3 @@ class Distill:
         self.size = len(d["x"])
         self.x[:self.size], self.y[:self.size] = d["x"], d["y"]
         self.pos, self.episodes, self.iterations, self.fit_due = d["pos"], d["episodes"], d["iterations"], d["fit_due"]
-

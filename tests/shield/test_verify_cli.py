@@ -71,3 +71,13 @@ def test_recurrent_policy_gets_a_state_invariant(tmp_path):
     obj = json.loads(out.stdout)
     assert obj["recurrent_state"] and "post-fixed point" in obj["recurrent_state"][0]
     assert np.isfinite(obj["violation_upper"])
+
+
+def test_a_spec_contains_the_union_of_its_boxes():
+    from shield.spec import Clause, Spec
+
+    spec = Spec("two", ((np.zeros(2), np.ones(2)), (np.array([2.0, 0.0]), np.array([3.0, 1.0]))),
+                (Clause(np.eye(2), np.zeros(2)),), 2)
+    x = np.array([[0.5, 0.5], [2.5, 1.0], [1.5, 0.5], [0.5, 1.01]])
+    np.testing.assert_array_equal(spec.contains(x), [True, True, False, False])
+    assert spec.contains(np.array([3.0, 0.0])).tolist() == [True]  # one point, faces included

@@ -11,7 +11,6 @@ import onnx
 import pytest
 import torch
 
-from runtime.guard import violates
 from runtime.policy import Policy
 from shield.spec import load_decision_properties
 from sim_fmu.vector_env import AquaticNavVectorEnv
@@ -35,17 +34,13 @@ def _box_points(spec, n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(lo, hi, (n, len(lo))).astype(np.float32)
 
 
-def _clauses(spec) -> list[dict]:
-    return [{"C": c.C, "d": c.d} for c in spec.clauses]
-
-
 def _violation(agent: Distill, n: int = 3000) -> list[float]:
     """Share of uniform points of each property box where the student's command breaks it."""
     out = []
     for k, spec in enumerate(CONTINUOUS):
         with torch.no_grad():
             y = agent.pi(torch.as_tensor(_box_points(spec, n, seed=100 + k)))[0].numpy()
-        out.append(float(np.mean([violates(_clauses(spec), r) for r in y])))
+        out.append(float(spec.is_counterexample(y).mean()))
     return out
 
 
@@ -170,14 +165,14 @@ def test_labels_obey_each_continuous_property_by_the_margin_inside_its_box():
     for k, spec in enumerate(CONTINUOUS):
         x = _box_points(spec, 300, seed=k)
         raw, labels = teacher.commands(x), agent.labels(x)
-        broke = np.array([violates(_clauses(spec), r) for r in raw])
+        broke = spec.is_counterexample(raw)
         assert broke.any(), spec.name  # the teacher breaks every property somewhere in its box
-        assert not any(violates(_clauses(spec), y) for y in labels)
+        assert not spec.is_counterexample(labels).any()
         short = agent.hinge(torch.as_tensor(labels[broke]), torch.full((int(broke.sum()),), k)).numpy()
         assert np.all(short < 1e-3), spec.name  # repaired ones obey by the margin
         np.testing.assert_array_equal(labels[~broke], raw[~broke])  # the others are the teacher's
     away = _teacher_flown_observations(5, seed=3)  # open water: in no property's box
-    away = away[~np.any([np.all((away >= s.boxes[0][0]) & (away <= s.boxes[0][1]), 1) for s in CONTINUOUS], 0)]
+    away = away[~np.any([s.contains(away) for s in CONTINUOUS], axis=0)]
     assert len(away)
     np.testing.assert_array_equal(agent.labels(away), teacher.commands(away))
 
