@@ -73,17 +73,22 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from training.distill import DistillConfig
     from training.nets import Arch
     from training.population import PopulationConfig
     from training.train import Algo, TrainConfig, resume_settings, train
 
+    if args.student and args.algo != "distill":
+        raise ValueError(f"--student applies to --algo distill, not {args.algo}; drop it (a {args.algo} run's "
+                         f"action space follows from its algorithm)")
     arch = args.arch or ("mlp" if args.algo == "distill" else "lstm")  # distill fits a feed-forward student
     cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(arch), args.seed, args.episodes, args.num_envs,
                       args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
                       args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
                       backend=_backend(args),
                       population=PopulationConfig(every=args.population_every, workers=args.workers),
-                      teacher=Path(args.teacher) if args.teacher else None)
+                      teacher=Path(args.teacher) if args.teacher else None,
+                      distill=DistillConfig(student=args.student or "continuous"))
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     if cfg.resume:
@@ -346,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the target. Ctrl-C and --resume continue from the last checkpoint.")
     t.add_argument("--algo", required=True, choices=["rainbow", "ppo", "grainbow", "gppo", "per", "peppo", "distill"],
                    help="rainbow/ppo, their GDRL variants grainbow/gppo, or the population-enhanced per/peppo; "
-                        "distill: a continuous policy fitted to --teacher's commands by DAgger")
+                        "distill: a feed-forward policy fitted to --teacher's actions by DAgger (--student)")
     t.add_argument("--arch", choices=["lstm", "mlp"],
                    help="lstm: 64 ReLU, LSTM 32, 64 ReLU (the paper); mlp: 2 x 64 ReLU (default: lstm; mlp for "
                         "distill, which fits only a feed-forward student)")
@@ -368,6 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--teacher", metavar="ONNX", help="ppo, gppo, peppo: a trained discrete policy (policy.onnx "
                    "of a per run, or policies/discrete.onnx) whose motor commands the learner is pulled towards "
                    "on the states it visits (kickstarting); distill: the policy to distil (required)")
+    t.add_argument("--student", choices=["continuous", "discrete"],
+                   help="distill: the student's action space, motor powers or the 7 steering actions; its labels "
+                        "and its loss obey that space's shipped properties (default: continuous)")
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
     _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)

@@ -129,9 +129,7 @@ class ShieldGuard:
             v.reason = "every action is forbidden by " + ", ".join(v.in_force)
             return action, v
         if self.repair == "nearest":  # the table's rows match the index's actions (checked at construction)
-            gap = dict(zip(allowed, np.linalg.norm(self.motor_table[allowed] - self.motor_table[action], axis=1),
-                           strict=True))
-            best = min(allowed, key=lambda a: (round(float(gap[a]), 9), -q[a]))
+            best = nearest_allowed(action, q, allowed, self.motor_table)
         else:
             best = max(allowed, key=lambda a: q[a])
         v.replaced, v.reason = True, f"action {action} forbidden by {', '.join(v.in_force)}; took {best}"
@@ -150,6 +148,13 @@ class ShieldGuard:
         v.reason = (f"motors {np.round(motors, 3).tolist()} break {', '.join(v.in_force)}; "
                     f"took {np.round(best, 3).tolist()}")
         return best, v
+
+
+def nearest_allowed(action: int, q: np.ndarray, allowed: list[int], motor_table: np.ndarray) -> int:
+    """The action of ``allowed`` whose motor command (a row of ``motor_table``) is nearest that of
+    ``action``, ties going to the higher Q value ``q``: the discrete shield's repair."""
+    gap = np.linalg.norm(motor_table[allowed] - motor_table[action], axis=1)
+    return min(zip(allowed, gap, strict=True), key=lambda ag: (round(float(ag[1]), 9), -q[ag[0]]))[0]
 
 
 def violates(clauses: list[dict], y: np.ndarray) -> bool:

@@ -1,21 +1,34 @@
-"""A continuous policy distilled from a discrete teacher by DAgger (``--algo distill``).
+"""A policy distilled from a discrete teacher by DAgger (``--algo distill``).
 
 DAgger (Ross, Gordon and Bagnell, AISTATS 2011, "A Reduction of Imitation Learning and
 Structured Prediction to No-Regret Online Learning") trains the student on the states it
 visits itself, labelled by the teacher, so that it learns to recover from its own mistakes
-and not only from the teacher's path. Here the teacher is a trained discrete policy
-(:class:`training.teacher.Teacher`: the (left, right) row of its argmax), the student the
-continuous learners' policy network (:class:`training.nets.PolicyNet`, feed-forward), so the
-result is a continuous policy of the ONNX contract like PPO's, exported, kept by best-k and
-verified the same way.
+and not only from the teacher's path. The teacher is a trained discrete policy
+(:class:`training.teacher.Teacher`), the student feed-forward, of one of two kinds
+(``student``):
 
-Labels obey the safety properties the policy is verified against (``properties``, the
-paper's continuous Θ0-Θ2): wherever an observation lies in a property's input box, the
-teacher's command that breaks it is repaired by the runtime shield's own rule
-(:func:`runtime.guard.repair_continuous`) until it obeys by ``property_margin``. Each fit
-also draws ``property_samples`` observations uniformly from every property box, which carry
-no label: on them the loss adds ``property_weight`` times a hinge, the distance by which the
-student's command falls short of obeying the property by the margin (zero where it does).
+* ``continuous``: the continuous learners' policy network (:class:`training.nets.PolicyNet`)
+  fitted by squared distance to the (left, right) row of the teacher's argmax, so the result
+  is a continuous policy of the ONNX contract like PPO's;
+* ``discrete``: the value-based learners' network (:class:`training.nets.QNet`) whose seven
+  outputs are fitted as logits, by cross-entropy, to the teacher's argmax, so the result is
+  a discrete policy like PER's (output ``q``, the action its argmax). Distilling an
+  averaging ensemble of discrete policies into one network of the same size keeps its
+  flying and makes it obey the properties (below), which the ensemble breaks on a third of
+  their boxes and more.
+
+Either is exported, kept by best-k and verified the same way as the learners of its kind.
+
+Labels obey the safety properties the policy is verified against (``properties``: the
+paper's continuous Θ0-Θ2 or its discrete ones): wherever an observation lies in a property's
+input box, the teacher's command that breaks it is repaired by the runtime shield's own rule
+until it obeys (:func:`runtime.guard.repair_continuous`, by ``property_margin``; for a
+discrete student :func:`runtime.guard.nearest_allowed`). Each fit also draws
+``property_samples`` observations uniformly from every property box, which carry no label:
+on them the loss adds ``property_weight`` times a hinge, the distance by which the student
+falls short of obeying the property by the margin (zero where it does): for a continuous
+student how far its command lies inside a violation clause, for a discrete one how far its
+largest forbidden logit is not below its largest allowed one by ``logit_margin``.
 The student learns the properties over the whole box, not only on the states it visits: it
 needs its shield less, and the verifier's sampled violation falls from tens of per cent to
 a fraction of one (docs/training.md).
@@ -24,7 +37,7 @@ One iteration is ``update_every`` episodes. In each control step every boat flie
 teacher's command with probability beta, else the student's mean (no exploration noise);
 every observation goes into the aggregated data set with the teacher's command as its
 label (the oldest leave it once it holds ``dataset`` rows). At the end of an iteration the
-student is fitted to all of it (``epochs`` passes of Adam on the squared distance), and
+student is fitted to all of it (``epochs`` passes of Adam), and
 beta is multiplied by ``beta_decay``: the first iteration is the teacher's alone, later
 ones more and more the student's. Best-k candidates are kept, and the episodes to 95 %
 counted, only once beta is at most ``candidate_beta`` (from the sixth iteration on with the
@@ -36,20 +49,26 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 
-from runtime.guard import repair_continuous
+from runtime.guard import nearest_allowed, repair_continuous
 from shield.spec import Spec
-from sim_fmu.contract import N_OBS
+from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_OBS
 from training.errors import TrainError
-from training.nets import Arch, PolicyNet
+from training.nets import N_ACTIONS, Arch, PolicyNet, QNet
 from training.teacher import Teacher
+
+STUDENTS = ("continuous", "discrete")
 
 
 @dataclass(frozen=True)
 class DistillConfig:
+    student: Literal["continuous", "discrete"] = "continuous"
+    """The student's kind: motor powers fitted by squared distance, or seven logits fitted by
+    cross-entropy to the teacher's action."""
     update_every: int = 200
     """Episodes per DAgger iteration (between two fits)."""
     epochs: int = 8
@@ -71,6 +90,9 @@ class DistillConfig:
     property_margin: float = 0.1
     """How far inside the obeying side repaired labels lie and the hinge asks the student to
     be (in the units of the property's motor clauses; the runtime's shield repairs by 1e-3)."""
+    logit_margin: float = 1.0
+    """A discrete student's margin: how far below its largest allowed logit the hinge asks its
+    largest forbidden one to lie."""
     property_weight: float = 1.0
     """Weight of the hinge on the box samples beside the squared distance to the labels."""
     candidate_beta: float = 0.05
@@ -78,6 +100,8 @@ class DistillConfig:
     most this: before, the success rate measures the teacher's flying more than the student's."""
 
     def __post_init__(self):
+        if self.student not in STUDENTS:
+            raise ValueError(f"distill.student={self.student!r} is not one of {', '.join(STUDENTS)}")
         for name in ("update_every", "epochs", "minibatch", "dataset"):
             if getattr(self, name) < 1:
                 raise ValueError(f"distill.{name}={getattr(self, name)} must be at least 1")
@@ -85,6 +109,8 @@ class DistillConfig:
             raise ValueError(f"distill.property_samples={self.property_samples} must be at least 0")
         if not 0.0 < self.property_margin < 1.0:
             raise ValueError(f"distill.property_margin={self.property_margin} must lie in (0, 1)")
+        if not self.logit_margin > 0.0:
+            raise ValueError(f"distill.logit_margin={self.logit_margin} must be positive")
         if not self.property_weight >= 0.0:
             raise ValueError(f"distill.property_weight={self.property_weight} must be at least 0")
         if not self.lr > 0:
@@ -101,26 +127,38 @@ class Distill:
                  motor_range: tuple[float, float] = (-1.0, 1.0), properties: Sequence[Spec] = ()):
         """``num_envs`` is the trainer's agent interface; a feed-forward student without noise
         keeps nothing per boat. A missing teacher is refused by ``TrainConfig.validate``.
-        ``properties`` (continuous decision properties over the two motors) are the ones the
-        labels obey."""
+        ``properties`` are the ones the labels obey: continuous decision properties over the
+        two motors for a continuous student, discrete ones over the seven actions for a
+        discrete student."""
         if arch is not Arch.MLP:
             raise TrainError(f"--algo distill fits a feed-forward student (--arch mlp), not --arch {arch.value}: "
                              "its data set holds single observations, not sequences")
-        bad = [p.name for p in properties if p.n_outputs != 2 or p.forbidden_actions]
+        self.discrete = cfg.student == "discrete"
+        if self.discrete:
+            bad = [p.name for p in properties if p.n_outputs != N_ACTIONS or not p.forbidden_actions]
+            fix = "discrete properties over the seven actions (shield/properties/paper_discrete.toml)"
+            if not np.array_equal(teacher.motor_table, np.asarray(DISCRETE_MOTOR_TABLE, np.float32)):
+                raise TrainError(f"--teacher {teacher.path}: its motor table {teacher.motor_table.tolist()} is not "
+                                 "the environment's discrete action table, so its actions are not the student's; "
+                                 "distil it into a continuous student (--student continuous)")
+        else:
+            bad = [p.name for p in properties if p.n_outputs != 2 or p.forbidden_actions]
+            fix = "continuous properties over the two motor powers (shield/properties/paper_continuous.toml)"
         if bad:
-            raise TrainError(f"distill: properties {bad} are not over the two motor powers; the labels obey "
-                             "continuous properties (shield/properties/paper_continuous.toml)")
+            raise TrainError(f"distill: properties {bad} do not fit a {cfg.student} student; its labels obey {fix}")
         torch.manual_seed(seed)
         self.cfg, self.teacher, self.motor_range = cfg, teacher, motor_range
         self.properties = list(properties) if cfg.obey_properties else []
         self._clauses = [[{"C": c.C, "d": c.d} for c in p.clauses] for p in self.properties]  # the repair's form
         self._hinge_clauses = [[(torch.as_tensor(c.C, dtype=torch.float32), torch.as_tensor(c.d, dtype=torch.float32))
                                 for c in p.clauses] for p in self.properties]
-        self.pi = PolicyNet(arch, motor_range=motor_range)
+        self._forbidden = torch.as_tensor(np.array([np.isin(np.arange(N_ACTIONS), p.forbidden_actions)
+                                                    for p in self.properties], bool).reshape(-1, N_ACTIONS))
+        self.pi = QNet(arch) if self.discrete else PolicyNet(arch, motor_range=motor_range)
         self.opt = torch.optim.Adam(self.pi.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(seed)
         self.x = np.zeros((cfg.dataset, N_OBS), np.float32)
-        self.y = np.zeros((cfg.dataset, 2), np.float32)
+        self.y = np.zeros(cfg.dataset, np.int64) if self.discrete else np.zeros((cfg.dataset, 2), np.float32)
         self.size = self.pos = 0
         self.episodes = self.iterations = 0
         self.fit_due = False
@@ -155,9 +193,12 @@ class Distill:
             return self._act(np.asarray(obs, np.float32))
 
     def labels(self, obs: np.ndarray) -> np.ndarray:
-        """The teacher's commands for ``obs`` (B, 17); where a command breaks a property whose
-        input box holds its observation, it is repaired (the runtime shield's rule) to obey
-        every such property by the margin."""
+        """The teacher's commands for ``obs`` (B, 17): motor powers (B, 2) for a continuous
+        student, action indices (B,) for a discrete one. Where a command breaks a property
+        whose input box holds its observation, it is repaired by the runtime shield's rule to
+        obey every such property (a continuous one by the margin)."""
+        if self.discrete:
+            return self._discrete_labels(obs)
         y = self.teacher.commands(obs)
         if not self.properties:
             return y
@@ -170,6 +211,19 @@ class Distill:
             if fixed is not None:
                 y[i] = fixed
         return y.astype(np.float32)
+
+    def _discrete_labels(self, obs: np.ndarray) -> np.ndarray:
+        q, a = self.teacher.decide(obs)
+        if not self.properties:
+            return a
+        inside = np.stack([p.contains(obs) for p in self.properties], axis=1)
+        forbidden = (inside.astype(np.int64) @ self._forbidden.numpy().astype(np.int64)) > 0  # (B, 7)
+        table = self.teacher.motor_table
+        for i in np.flatnonzero(forbidden[np.arange(len(a)), a]):
+            allowed = np.flatnonzero(~forbidden[i]).tolist()
+            if allowed:  # else the properties contradict each other here: the teacher's choice stays
+                a[i] = nearest_allowed(int(a[i]), q[i], allowed, table)
+        return a
 
     def _box_samples(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``property_samples`` observations drawn uniformly from each property box, and the
@@ -185,9 +239,16 @@ class Distill:
         return torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ks))
 
     def hinge(self, y: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        """Per sample, how far the commands ``y`` (B, 2) fall short of obeying property ``k``
-        (B,) by the margin: for each violation clause, the least shortfall over its rows (one
-        row past its bound breaks the clause), summed over the clauses."""
+        """Per sample, how far the student's outputs ``y`` fall short of obeying property ``k``
+        (B,) by the margin. Continuous, commands (B, 2): for each violation clause, the least
+        shortfall over its rows (one row past its bound breaks the clause), summed over the
+        clauses. Discrete, logits (B, 7): the largest forbidden logit less the largest allowed
+        one, plus ``logit_margin``, where positive."""
+        if self.discrete:
+            forbidden = self._forbidden[k]
+            worst = y.masked_fill(~forbidden, -torch.inf).max(dim=-1).values
+            best = y.masked_fill(forbidden, -torch.inf).max(dim=-1).values
+            return torch.relu(worst - best + self.cfg.logit_margin)
         out = torch.zeros(len(y))
         m = self.cfg.property_margin
         for j, clauses in enumerate(self._hinge_clauses):
@@ -198,10 +259,12 @@ class Distill:
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         target = self.labels(obs)
-        mean = self.pi(torch.as_tensor(obs))[0].numpy()
+        out = self.pi(torch.as_tensor(obs))[0].numpy()
         self._last = (obs, target)
         teach = self.rng.random(len(obs)) < self.beta
-        return np.where(teach[:, None], target, mean)
+        if self.discrete:
+            return np.where(teach, target, out.argmax(axis=1))
+        return np.where(teach[:, None], target, out)
 
     def observe(self, obs, actions, rewards, next_obs, terminated, truncated, ignore: np.ndarray) -> None:
         x, y = self._last
@@ -235,8 +298,11 @@ class Distill:
             perm = torch.as_tensor(self.rng.permutation(self.size))
             for k in range(0, self.size, c.minibatch):
                 j = perm[k:k + c.minibatch]
-                mean, _ = self.pi(x[j])
-                loss = ((mean - y[j]) ** 2).sum(-1).mean()
+                out, _ = self.pi(x[j])
+                if self.discrete:
+                    loss = torch.nn.functional.cross_entropy(out, y[j])
+                else:
+                    loss = ((out - y[j]) ** 2).sum(-1).mean()
                 if len(bx) and c.property_weight:
                     b = torch.as_tensor(self.rng.integers(0, len(bx), c.minibatch))
                     loss = loss + c.property_weight * self.hinge(self.pi(bx[b])[0], bk[b]).mean()

@@ -150,7 +150,9 @@ def export_policy(net: QNet | PolicyNet, path: str | Path, metadata: dict[str, s
 def check_export(net: QNet | PolicyNet, path: str | Path, obs_norm: tuple[np.ndarray, np.ndarray] | None = None,
                  n: int = 256, seed: int = 0, atol: float = 1e-4) -> float:
     """onnx.checker plus onnxruntime vs torch on ``n`` random inputs; returns the largest
-    difference, raises :class:`ExportError` above ``atol``."""
+    difference, relative where an output exceeds 1 in size (float32 rounds large logits, and
+    the exported dueling head sums in another order), and raises :class:`ExportError` above
+    ``atol``."""
     import onnxruntime as ort
 
     onnx.checker.check_model(onnx.load(str(path)), full_check=True)
@@ -168,7 +170,8 @@ def check_export(net: QNet | PolicyNet, path: str | Path, obs_norm: tuple[np.nda
     want = [y.numpy()] + ([st[0].numpy(), st[1].numpy()] if st is not None else [])
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     got = sess.run(None, feeds)
-    diff = max(float(np.abs(g - w).max()) for g, w in zip(got, want, strict=True))
+    diff = max(float((np.abs(g - w) / np.maximum(1.0, np.abs(w))).max()) for g, w in zip(got, want, strict=True))
     if not diff <= atol:
-        raise ExportError(f"{path}: onnxruntime and torch differ by {diff:.3g} (> {atol:g}) on random inputs")
+        raise ExportError(f"{path}: onnxruntime and torch differ by {diff:.3g} (> {atol:g}, relative above 1) "
+                          "on random inputs")
     return diff

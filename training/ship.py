@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 
 NAMES = ("discrete", "continuous")
-"""Shipped policy names: a value-based run fills ``discrete``, a policy-gradient run ``continuous``."""
+"""Shipped policy names: a run of a discrete policy (value-based, or distill --student discrete) fills
+``discrete``, a run of a continuous one ``continuous``."""
 CANDIDATES = ("best-k", "policy", "ensemble")
 """Which models of each run compete: its best-k models (``policy.onnx`` among them) or ``policy.onnx`` alone;
 or, ``ensemble``, none competes: every best-k model of every run joins one averaging ensemble."""
@@ -73,11 +74,11 @@ def _candidate(run: Path, name: str) -> dict:
         algo = summary["algo"]
     except (ValueError, KeyError) as e:
         raise ShipError(f"{run / 'summary.json'} is unreadable ({e}); rerun the training with --resume") from None
-    discrete = name == "discrete"
-    if Algo(algo).value_based != discrete:
-        fits = [a.value for a in Algo if a.value_based == discrete]
-        raise ShipError(f"run {run} trained {algo!r}, which does not make a {name} policy "
-                        f"(use a run of {', '.join(fits)})")
+    action = summary.get("action", "discrete" if Algo(algo).value_based else "continuous")  # (not recorded before)
+    if action != name:
+        fits = [a.value for a in Algo if a.value_based == (name == "discrete") and a is not Algo.DISTILL]
+        raise ShipError(f"run {run} trained a {action} policy ({algo}), not a {name} one "
+                        f"(use a run of {', '.join(fits)} or of distill --student {name})")
     return summary
 
 
@@ -91,7 +92,9 @@ def train_command(run: Path, summary: dict) -> str:
     scenario = run_scenario(summary)
     return (f"aquashield train --algo {summary['algo']} --arch {summary['arch']} --seed {summary['seed']} "
             f"--episodes {summary['episodes']}" + ("" if scenario == "training" else f" --scenario {scenario}")
-            + (f" --teacher {summary['teacher']['file']}" if summary.get("teacher") else "") + f" --out {run}")
+            + (f" --teacher {summary['teacher']['file']}" if summary.get("teacher") else "")
+            + (f" --student {summary['action']}" if summary["algo"] == "distill" and "action" in summary else "")
+            + f" --out {run}")
 
 
 def candidate_models(run: Path, candidates: str = "best-k") -> list[Path]:

@@ -49,13 +49,17 @@ class Teacher:
             raise TrainError(f"--teacher {self.path}: its motor table spans [{table.min():g}, {table.max():g}], "
                              f"outside the learner's motor range [{low:g}, {high:g}]; train the learner with "
                              "astern thrust")
-        self._session, self._table = policy.session, table
+        self._session, self.motor_table = policy.session, table
         self.sha256 = policy.sha256
+
+    def decide(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The teacher's Q values (B, 7) and actions (B,) for observations (B, 17)."""
+        q = self._session.run(["q"], {"obs": np.asarray(obs, np.float32).reshape(-1, N_OBS)})[0]
+        return q, q.argmax(axis=1)
 
     def commands(self, obs: np.ndarray) -> np.ndarray:
         """(left, right) command of the teacher's action for each observation (B, 17) -> (B, 2)."""
-        q = self._session.run(["q"], {"obs": np.asarray(obs, np.float32).reshape(-1, N_OBS)})[0]
-        return self._table[q.argmax(axis=1)]
+        return self.motor_table[self.decide(obs)[1]]
 
     def describe(self) -> dict[str, str]:
         return {"file": str(self.path), "sha256": self.sha256}

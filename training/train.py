@@ -63,8 +63,8 @@ class Algo(Enum):
     PER = "per"
     PEPPO = "peppo"
     DISTILL = "distill"
-    """Not one of the paper's six: a continuous student fitted to a discrete teacher by
-    DAgger (:mod:`training.distill`)."""
+    """Not one of the paper's six: a student, continuous or discrete (``DistillConfig.student``),
+    fitted to a discrete teacher by DAgger (:mod:`training.distill`)."""
 
     @property
     def value_based(self) -> bool:
@@ -116,6 +116,11 @@ class TrainConfig:
     population: PopulationConfig = field(default_factory=PopulationConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
 
+    @property
+    def discrete(self) -> bool:
+        """Whether the run trains a discrete policy (output ``q``, the discrete properties)."""
+        return self.algo.value_based or (self.algo is Algo.DISTILL and self.distill.student == "discrete")
+
     def validate(self) -> None:
         if self.episodes < 1:
             raise ValueError(f"episodes={self.episodes} must be at least 1")
@@ -163,7 +168,7 @@ def make_agent(cfg: TrainConfig) -> Rainbow | PPO | Distill:
         from shield.spec import load_decision_properties
 
         return Distill(cfg.arch, cfg.num_envs, cfg.distill, cfg.seed, teacher, cfg.ppo.motor_range,
-                       load_decision_properties(PROPERTIES / "paper_continuous.toml"))
+                       load_decision_properties(property_file(cfg.discrete)))
     return PPO(cfg.arch, cfg.num_envs, cfg.ppo, cfg.seed, teacher)
 
 
@@ -199,7 +204,7 @@ class Trainer:
         cfg.validate()
         self.cfg = cfg
         self.out = Path(cfg.out)
-        self.mode = ActionMode.DISCRETE if cfg.algo.value_based else ActionMode.CONTINUOUS
+        self.mode = ActionMode.DISCRETE if cfg.discrete else ActionMode.CONTINUOUS
         self.agent = make_agent(cfg)
         self.rng = np.random.default_rng(cfg.seed + 7919)
         self.prog = Progress(next_population=cfg.population.every, next_checkpoint=cfg.checkpoint_every)
@@ -392,8 +397,7 @@ class Trainer:
             raise TrainError(f"{path}: cannot read the checkpoint ({e}); it is damaged - start a new run") from None
         if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
             raise TrainError(f"{path}: not an aquashield checkpoint of version {CHECKPOINT_VERSION}")
-        mine = self._config_json()
-        theirs = state["config"]
+        mine, theirs = _as_saved(self._config_json(), state["config"])
         diff = sorted(k for k in mine if mine[k] != theirs.get(k))
         if diff:
             raise TrainError(f"{path} was written with other settings ({', '.join(diff)}): "
@@ -443,7 +447,8 @@ class Trainer:
             write_atomic(out / "policy.onnx", src.read_bytes())
         else:
             write_atomic(out / "policy.onnx", (out / "final.onnx").read_bytes())
-        summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "seed": cfg.seed, "scenario": cfg.scenario,
+        summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "action": self.mode.value, "seed": cfg.seed,
+                   "scenario": cfg.scenario,
                    "episodes": p.episodes,
                    "steps": p.steps, "final_success_rate": p.success_rate, "episodes_to_95": p.episode_to_95,
                    "wall_to_95_s": p.wall_to_95_s, "wall_s": p.wall_s,
@@ -461,12 +466,17 @@ class Trainer:
         return summary
 
     def _verify(self, model: Path) -> list[dict]:
-        return verify_policy(model, self.cfg.algo.value_based, self.cfg.scenario, self.cfg.verify_timeout_s,
+        return verify_policy(model, self.cfg.discrete, self.cfg.scenario, self.cfg.verify_timeout_s,
                              self.cfg.workers, self.out / "policy.shield", self.out / "report", self.cfg.backend,
                              self.cfg.progress)
 
 
-def verify_policy(model: Path, value_based: bool, scenario: str, timeout_s: float, workers: int, index: Path,
+def property_file(discrete: bool) -> Path:
+    """The shipped properties of a discrete or a continuous policy."""
+    return PROPERTIES / ("paper_discrete.toml" if discrete else "paper_continuous.toml")
+
+
+def verify_policy(model: Path, discrete: bool, scenario: str, timeout_s: float, workers: int, index: Path,
                   report: Path, backend: Backend = LOCAL, progress: bool = False) -> list[dict]:
     """Verifies a trained policy on the shipped properties of its action family (the LSTM
     state bounded over the scenario's episode length) and writes its shield index and
@@ -475,7 +485,7 @@ def verify_policy(model: Path, value_based: bool, scenario: str, timeout_s: floa
     from sim_fmu.nav import CONTROL_PERIOD_S
     from sim_fmu.scenario import load_scenario
 
-    spec = PROPERTIES / ("paper_discrete.toml" if value_based else "paper_continuous.toml")
+    spec = property_file(discrete)
     horizon = round(load_scenario(scenario).episode.time_limit_s / CONTROL_PERIOD_S)
     vc = VerifyConfig(model, spec, timeout_s, workers, index=index, report=report, state_horizon=horizon,
                       backend=backend)
@@ -490,8 +500,21 @@ FIXED_ON_RESUME = {"rainbow": (), "ppo": (), "distill": (), "population": ("ever
 the command line does not set), except the fields named, which the command line does set."""
 
 
-LEGACY_ON_RESUME = {"distill": {"obey_properties": False}}
+LEGACY_ON_RESUME = {"distill": {"obey_properties": False, "student": "continuous"}}
 """Settings added since a checkpoint was written, with the value its run had without them."""
+
+
+def _as_saved(mine: dict, theirs: dict) -> tuple[dict, dict]:
+    """A run's settings and its checkpoint's, comparable: in each group of settings the
+    checkpoint's gets the legacy values of the settings added since it was written, and only
+    the settings it then holds are compared (one added since without a legacy value keeps its
+    default, which the run had in effect)."""
+    mine, theirs = dict(mine), dict(theirs)
+    for group, value in theirs.items():
+        if isinstance(value, dict) and isinstance(mine.get(group), dict):
+            theirs[group] = LEGACY_ON_RESUME.get(group, {}) | value
+            mine[group] = {k: v for k, v in mine[group].items() if k in theirs[group]}
+    return mine, theirs
 
 
 def resume_settings(cfg: TrainConfig) -> tuple[TrainConfig, list[str]]:

@@ -11,12 +11,15 @@ import onnx
 import pytest
 import torch
 
+from runtime.guard import ShieldGuard
 from runtime.policy import Policy
+from shield.index import load_index
 from shield.spec import load_decision_properties
 from sim_fmu.vector_env import AquaticNavVectorEnv
 from training.distill import Distill, DistillConfig
 from training.errors import TrainError
 from training.nets import Arch
+from training.ship import train_command
 from training.teacher import Teacher
 from training.train import Algo, TrainConfig, resume_settings, train
 
@@ -27,6 +30,8 @@ SHIPPED = ROOT / "policies" / "discrete.onnx"
 SMALL = DistillConfig(update_every=8, epochs=20, minibatch=256, dataset=20_000, property_samples=2000)
 PROPERTIES = ROOT / "shield" / "properties"
 CONTINUOUS = load_decision_properties(PROPERTIES / "paper_continuous.toml")
+DISCRETE = load_decision_properties(PROPERTIES / "paper_discrete.toml")
+SMALL_D = replace(SMALL, student="discrete")
 
 
 def _box_points(spec, n: int, seed: int) -> np.ndarray:
@@ -35,9 +40,9 @@ def _box_points(spec, n: int, seed: int) -> np.ndarray:
 
 
 def _violation(agent: Distill, n: int = 3000) -> list[float]:
-    """Share of uniform points of each property box where the student's command breaks it."""
+    """Share of uniform points of each property box where the student's output breaks it."""
     out = []
-    for k, spec in enumerate(CONTINUOUS):
+    for k, spec in enumerate(agent.properties):
         with torch.no_grad():
             y = agent.pi(torch.as_tensor(_box_points(spec, n, seed=100 + k)))[0].numpy()
         out.append(float(spec.is_counterexample(y).mean()))
@@ -190,13 +195,14 @@ def test_the_hinge_is_the_shortfall_from_obeying_by_the_margin():
     np.testing.assert_allclose(agent.hinge(y, k).numpy(), [0.0, 0.2, 0.3], atol=1e-6)
 
 
-def test_box_samples_teach_the_student_to_obey_where_it_never_flew():
+@pytest.mark.parametrize("student", ["continuous", "discrete"])
+def test_box_samples_teach_the_student_to_obey_where_it_never_flew(student):
     teacher = Teacher(SHIPPED)
     flown = _teacher_flown_observations(300, seed=5)
     fitted = []
     for samples in (0, 4000):
-        agent = Distill(Arch.MLP, 4, replace(SMALL, property_samples=samples), seed=0, teacher=teacher,
-                        properties=CONTINUOUS)
+        agent = Distill(Arch.MLP, 4, replace(SMALL, student=student, property_samples=samples), seed=0,
+                        teacher=teacher, properties=CONTINUOUS if student == "continuous" else DISCRETE)
         agent._add(flown, agent.labels(flown))
         agent.fit()
         fitted.append(_violation(agent))
@@ -225,3 +231,91 @@ def test_a_checkpoint_from_before_the_properties_resumes_without_them(tmp_path):
     x = _box_points(CONTINUOUS[0], 50, seed=9)
     np.testing.assert_array_equal(plain.labels(x), Teacher(SHIPPED).commands(x))  # no repair, no box samples
     assert len(plain._box_samples()[0]) == 0
+
+
+# ------------------------------------------------------------------ the discrete student
+NEAREST = {"theta0": {4: 3, 5: 3, 6: 3}, "theta1": {0: 3, 1: 3, 2: 3}, "theta2": {0: 2, 1: 2, 5: 4, 6: 4}}
+"""The allowed action nearest each forbidden one in the motor table (rows (1, -1), (1, 0),
+(1, 0.65), (1, 1), (0.65, 1), (0, 1), (-1, 1)): a left turn near a left obstacle becomes
+straight ahead; between obstacles a strong turn becomes the weak turn the same way."""
+
+
+def test_discrete_labels_take_the_nearest_allowed_action_inside_each_property_box():
+    teacher = Teacher(SHIPPED)
+    agent = Distill(Arch.MLP, 4, SMALL_D, seed=0, teacher=teacher, properties=DISCRETE)
+    for k, spec in enumerate(DISCRETE):
+        x = _box_points(spec, 400, seed=k)
+        raw, labels = teacher.decide(x)[1], agent.labels(x)
+        broke = np.isin(raw, spec.forbidden_actions)
+        assert broke.any(), spec.name  # the teacher breaks every property somewhere in its box
+        np.testing.assert_array_equal(labels[broke], [NEAREST[spec.name][a] for a in raw[broke]])
+        np.testing.assert_array_equal(labels[~broke], raw[~broke])
+    away = _teacher_flown_observations(5, seed=3)
+    away = away[~np.any([s.contains(away) for s in DISCRETE], axis=0)]
+    assert len(away)
+    np.testing.assert_array_equal(agent.labels(away), teacher.decide(away)[1])
+
+
+def test_the_discrete_hinge_asks_every_forbidden_logit_below_the_best_allowed_by_the_margin():
+    agent = Distill(Arch.MLP, 4, SMALL_D, seed=0, teacher=Teacher(SHIPPED), properties=DISCRETE)
+    theta0 = [s.name for s in DISCRETE].index("theta0")  # forbids 4, 5, 6; the margin is 1
+    z = torch.tensor([[0.0, 0, 0, 5, 0, 0, 0], [0.0, 0, 0, 0.5, 0, 0, 0], [0.0, 0, 0, 0, 2, 0, 0],
+                      [1.0, 0, 0, 0, 0, 0, 3]])
+    np.testing.assert_allclose(agent.hinge(z, torch.full((4,), theta0)).numpy(), [0.0, 0.5, 3.0, 3.0])
+
+
+def test_a_discrete_student_run_exports_a_q_policy_verified_on_the_discrete_properties(tmp_path):
+    cfg = replace(_cfg(Algo.DISTILL, tmp_path / "run", episodes=16, teacher=SHIPPED, distill=SMALL_D),
+                  verify=True, verify_timeout_s=1.0, workers=1)
+    assert cfg.discrete
+    summary = train(cfg)
+    assert summary["action"] == "discrete"
+    assert [v["property"] for v in summary["verification"]] == [s.name for s in DISCRETE]
+    policy = Policy(tmp_path / "run" / "policy.onnx", warmup=0)
+    assert policy.discrete and policy.metadata["aquashield.algorithm"] == "distill"
+    index = load_index(tmp_path / "run" / "policy.shield", policy.sha256)
+    ShieldGuard(index, discrete=True, motor_table=policy.motor_table)  # refuses an index of continuous properties
+    assert "--student discrete" in train_command(tmp_path / "run", summary)
+
+
+def test_the_command_line_takes_a_student_for_distill_alone(tmp_path, capsys):
+    from aquashield.cli import main
+
+    common = ["--episodes", "4", "--num-envs", "2", "--no-verify", "--student", "discrete"]
+    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--out", str(tmp_path / "d")]) == 0
+    assert json.loads((tmp_path / "d" / "summary.json").read_text())["action"] == "discrete"
+    assert main(["train", "--algo", "per", "--arch", "mlp", *common, "--out", str(tmp_path / "per")]) == 2
+    assert "--student applies to --algo distill" in capsys.readouterr().err
+    assert not (tmp_path / "per").exists()
+
+
+def test_a_teacher_with_another_action_table_cannot_teach_a_discrete_student(tmp_path):
+    model = onnx.load(str(SHIPPED))
+    for p in model.metadata_props:
+        if p.key == "aquashield.action":
+            action = json.loads(p.value)
+            action["motor_table"] = [[-right, -left] for left, right in action["motor_table"]]  # astern, mirrored
+            p.value = json.dumps(action)
+    onnx.save(model, str(tmp_path / "astern.onnx"))
+    with pytest.raises(TrainError, match="not the environment's discrete action table"):
+        Distill(Arch.MLP, 4, SMALL_D, 0, Teacher(tmp_path / "astern.onnx"), properties=DISCRETE)
+    with pytest.raises(TrainError, match="paper_discrete"):
+        Distill(Arch.MLP, 4, SMALL_D, 0, Teacher(SHIPPED), properties=CONTINUOUS)
+
+
+def test_a_real_checkpoint_from_before_the_new_settings_resumes(tmp_path):
+    """A run written before the properties and the student kind continues: the settings
+    added since are not read as a change of settings."""
+    run = tmp_path / "run"
+    train(_cfg(Algo.DISTILL, run, episodes=8, teacher=SHIPPED, distill=SMALL))
+    state = torch.load(run / "checkpoint.pt", weights_only=False)
+    for k in ("obey_properties", "property_samples", "property_margin", "property_weight", "student",
+              "logit_margin"):
+        del state["config"]["distill"][k]
+    torch.save(state, run / "checkpoint.pt")
+    cfg, taken = resume_settings(replace(_cfg(Algo.DISTILL, run, episodes=16, teacher=SHIPPED, distill=SMALL),
+                                         resume=True))
+    assert "distill.obey_properties=False (default now True)" in taken
+    assert train(cfg)["episodes"] == 16
+    with pytest.raises(TrainError, match="other settings"):  # a real change is still refused
+        train(replace(cfg, episodes=24, distill=replace(cfg.distill, lr=0.5)))

@@ -76,3 +76,20 @@ def test_a_wrong_export_is_caught(tmp_path):
 
     with pytest.raises(ExportError, match="differ by"):
         check_export(net, path)
+
+
+def test_large_outputs_are_compared_relative_to_their_size(tmp_path):
+    """Logits in the hundreds (a distilled student's) round in float32 beyond 1e-4 absolute,
+    but a true difference of 1e-3 of their size is still caught."""
+    net = QNet(Arch.MLP)
+    with torch.no_grad():
+        net.advantage.weight *= 2000.0
+    path = export_policy(net, tmp_path / "p.onnx", policy_metadata(net, "a", 0, "x"))
+    check_export(net, path)  # (logits near 250: about 1e-5 relative here)
+    with torch.no_grad():
+        scale = float(net(torch.ones(1, 17))[0].abs().max())
+        net.value.bias += 2e-3 * scale
+    from training.errors import ExportError
+
+    with pytest.raises(ExportError, match="relative above 1"):
+        check_export(net, path)

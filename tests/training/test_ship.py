@@ -127,7 +127,7 @@ def test_an_ensemble_of_every_best_k_model_is_verified_tested_and_installed(runs
 
 def test_unusable_runs_are_refused_with_the_fix(runs, tmp_path):
     candidates, _ = runs
-    with pytest.raises(ShipError, match="does not make a continuous policy"):
+    with pytest.raises(ShipError, match=r"trained a discrete policy \(per\), not a continuous one"):
         ship(ShipConfig(candidates[:1], "continuous", tmp_path), log=lambda _m: None)
     unverified = _run(tmp_path / "rainbow", Algo.RAINBOW, 0, verify=False)
     with pytest.raises(ShipError, match="without --no-verify"):
