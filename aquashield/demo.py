@@ -255,12 +255,50 @@ def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dic
               "Path colours: policy's own action, shield in force (a property's precondition holds and its region "
               "is violated or unknown), shield replaced the action, failsafe.", "",
               "## Policy", "", f"- file: `{policy_path}`", f"- shield index: `{index}`" if index else "- no index",
-              *[f"- {k}: {v}" for k, v in provenance.items()], "",
+              *provenance_markdown(provenance), "",
               "## Files", "",
               "- `sitl.tlog`, `runtime/runtime.tlog`: MAVLink telemetry logs (mavlogdump.py reads them)",
               "- `runtime/decisions.jsonl`: one line per control cycle", "- `runtime/summary.json`, `sitl_status.json`,"
               " `summary.json`: counters"]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
+    write_atomic(out / "report.md", "\n".join(lines) + "\n")
+
+
+CODE_KEYS = ("command", "run_by", "selected_by", "how")
+"""Provenance values that are commands or calls: set in code spans, so that they read as typed."""
+
+
+def provenance_markdown(provenance: dict) -> list[str]:
+    """A policy's provenance as Markdown lines: scalars and mappings as a nested list, each
+    list of records (an ensemble's members, the verification results) as a table of its own
+    under the list, so that a report shows what ``<name>.provenance.json`` holds without its
+    JSON."""
+    items, tables = [], []
+
+    def cell(key: str, value, table: bool = False) -> str:
+        text = json.dumps(value) if isinstance(value, (dict, list)) else str(value)
+        if table:  # a pipe would end the cell (GitHub's tables take the escape inside code spans too)
+            text = text.replace("|", "\\|")
+        return f"`{text}`" if key in CODE_KEYS else text
+
+    def bullets(mapping: dict, depth: int) -> None:
+        for k, v in mapping.items():
+            pad = "  " * depth
+            if isinstance(v, dict) and v:
+                items.append(f"{pad}- {k}:")
+                bullets(v, depth + 1)
+            elif isinstance(v, list) and v and all(isinstance(r, dict) for r in v):
+                items.append(f"{pad}- {k}: {len(v)}, the table below")
+                tables.append((k, v))
+            else:
+                items.append(f"{pad}- {k}: {cell(k, v)}")
+
+    bullets(provenance, 0)
+    for name, rows in tables:
+        cols = list(dict.fromkeys(c for r in rows for c in r))
+        items += ["", f"### {name}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        items += ["| " + " | ".join(cell(c, r[c], table=True) if c in r else "" for c in cols) + " |"
+                  for r in rows]
+    return items
 
 
 def run_demo(cfg: DemoConfig) -> DemoSummary:

@@ -55,3 +55,40 @@ def test_demo_runs_are_reproducible(tmp_path):
             for i in range(2))
     strip = [{k: v for k, v in r.items() if k != "latency_ms"} for r in a]
     assert strip == [{k: v for k, v in r.items() if k != "latency_ms"} for r in b]
+
+
+def _leaves(value):
+    if isinstance(value, dict):
+        for v in value.values():
+            yield from _leaves(v)
+    elif isinstance(value, list) and value and all(isinstance(r, dict) for r in value):
+        for r in value:
+            yield from _leaves(r)
+    else:
+        yield value
+
+
+@pytest.mark.parametrize("name", ["discrete", "continuous"])
+def test_report_lists_the_shipped_provenance_without_its_json(name):
+    from aquashield.demo import provenance_markdown
+
+    prov = json.loads((Path(__file__).resolve().parents[2] / "policies" / f"{name}.provenance.json").read_text())
+    lines = provenance_markdown(prov)
+    text = "\n".join(lines)
+    assert "{'" not in text and '{"' not in text  # no record printed as a Python or JSON literal
+    for leaf in _leaves(prov):
+        assert str(leaf) in text, leaf
+    # a list of records is one table: a header, a rule and one row per record
+    head = lines.index("### verification") + 2
+    assert lines[head].startswith("| property |") and lines[head + 1].startswith("|---|")
+    assert [row.split(" | ")[0] for row in lines[head + 2:head + 2 + len(prov["verification"])]] == [
+        f"| {v['property']}" for v in prov["verification"]]
+
+
+def test_report_table_cells_escape_pipes_and_commands_are_code():
+    from aquashield.demo import provenance_markdown
+
+    lines = provenance_markdown({"command": "a | b", "members": [{"model": "m|1", "seed": 0}, {"model": "m2"}]})
+    assert lines[0] == "- command: `a | b`"  # a list item keeps its pipes
+    assert lines[1] == "- members: 2, the table below"
+    assert lines[-3:] == ["|---|---|", "| m\\|1 | 0 |", "| m2 |  |"]
