@@ -228,14 +228,17 @@ def test_daemon_process_stops_cleanly_on_sigterm(tmp_path):
     import time
 
     from runtime.reference_policy import write_reference_policy
-    from tests.sim_fmu.sitl.conftest import free_udp_port
+    from tests.sim_fmu.sitl.conftest import free_udp_port, wait_until_serving
 
     policy = write_reference_policy(tmp_path / "ref.onnx")
     logs = tmp_path / "logs"
     p = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "run", "--mavlink",
                           f"udpin:127.0.0.1:{free_udp_port()}", "--policy", str(policy), "--log-dir", str(logs)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    decisions = logs / "decisions.jsonl"
+    # the first cycle's line comes from the control loop, which runs after the handlers are installed
+    wait_until_serving(p, lambda: decisions.exists() and decisions.read_text().endswith("}\n"), "a control cycle")
+    time.sleep(0.5)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=20)
     assert p.returncode in (0, 1), err

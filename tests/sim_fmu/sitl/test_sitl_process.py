@@ -11,7 +11,7 @@ import pytest
 
 from aquashield.cli import main
 
-from .conftest import free_udp_port
+from .conftest import free_udp_port, wait_until_serving
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -38,7 +38,10 @@ def test_sigterm_stops_cleanly_with_a_final_status(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--mavlink", f"udpout:127.0.0.1:{port}",
                           "--tlog", str(tmp_path / "s.tlog"), "--status-every", "0"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    tlog = tmp_path / "s.tlog"
+    # the tlog fills from the main loop, which runs after the handlers are installed
+    wait_until_serving(p, lambda: tlog.exists() and tlog.stat().st_size > 0, "telemetry in the tlog")
+    time.sleep(0.5)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=20)
     assert p.returncode == 0, err
