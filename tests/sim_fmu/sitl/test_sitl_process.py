@@ -35,10 +35,10 @@ def test_window_argument_is_checked(capsys):
 
 def test_sigterm_stops_cleanly_with_a_final_status(tmp_path):
     port = free_udp_port()
-    p = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--mavlink", f"udpout:127.0.0.1:{port}",
-                          "--tlog", str(tmp_path / "s.tlog"), "--status-every", "0"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     tlog = tmp_path / "s.tlog"
+    p = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--mavlink", f"udpout:127.0.0.1:{port}",
+                          "--tlog", str(tlog), "--status-every", "0"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # the tlog fills from the main loop, which runs after the handlers are installed
     wait_until_serving(p, lambda: tlog.exists() and tlog.stat().st_size > 0, "telemetry in the tlog")
     time.sleep(0.5)
@@ -46,7 +46,7 @@ def test_sigterm_stops_cleanly_with_a_final_status(tmp_path):
     out, err = p.communicate(timeout=20)
     assert p.returncode == 0, err
     assert "(final)" in out and "mode=MANUAL" in out
-    assert (tmp_path / "s.tlog").stat().st_size > 0
+    assert tlog.stat().st_size > 0
 
 
 def test_docs_list_every_parameter():
