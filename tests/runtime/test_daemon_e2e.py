@@ -193,7 +193,7 @@ def test_decision_log_survives_a_killed_daemon(tmp_path):
     from runtime.reference_policy import write_reference_policy
     from sim_fmu.scenario import load_scenario
     from tests.runtime.conftest import HARBOUR, mission_file
-    from tests.sim_fmu.sitl.conftest import free_udp_port
+    from tests.sim_fmu.sitl.conftest import free_udp_port, wait_until_serving
 
     sc = load_scenario(HARBOUR)
     port = free_udp_port()
@@ -205,8 +205,14 @@ def test_decision_log_survives_a_killed_daemon(tmp_path):
     sitl = subprocess.Popen([sys.executable, "-m", "aquashield.cli", "sitl", "--scenario", str(HARBOUR),
                              "--mavlink", f"udpout:127.0.0.1:{port}", "--param", "MAV_GCS_SYSID=245",
                              "--tlog", "", "--status-every", "0"], stdout=subprocess.DEVNULL)
+    decisions = logs / "decisions.jsonl"
+
+    def flying() -> bool:  # kill mid-mission: once 20 cycles have commanded the motors
+        return decisions.exists() and decisions.read_text().count('"motors"') >= 20
+
     try:
-        time.sleep(6.0)
+        wait_until_serving(daemon, flying, "20 logged control cycles")
+        time.sleep(1.0)
         t_kill = time.monotonic()
         daemon.send_signal(signal.SIGKILL)
         daemon.wait(timeout=5)
