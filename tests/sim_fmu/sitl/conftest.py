@@ -19,9 +19,9 @@ GCS_SYSID = 255
 
 def wait_until_serving(proc, ready, what: str, timeout_s: float = 60.0) -> None:
     """Polls ``ready()`` until it holds, so that a test signals a child process only once that
-    process has installed its signal handlers (on a loaded machine starting Python, numpy and
-    onnxruntime can take longer than any fixed sleep). Fails with the child's stderr if it exits
-    first, and after ``timeout_s``."""
+    process is where the test needs it (its signal handlers installed, or its control loop
+    flying; on a loaded machine starting Python, numpy and onnxruntime can take longer than any
+    fixed sleep). Fails with the child's stderr if it exits first, and after ``timeout_s``."""
     end = time.monotonic() + timeout_s
     while not ready():
         if proc.poll() is not None:
