@@ -120,7 +120,7 @@ def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
     from runtime.reference_policy import write_reference_policy
     from sim_fmu.scenario import load_scenario
     from tests.runtime.conftest import HARBOUR, mission_file
-    from tests.sim_fmu.sitl.conftest import free_udp_port
+    from tests.sim_fmu.sitl.conftest import free_udp_port, wait_until_serving
 
     sc = load_scenario(HARBOUR)
     port = free_udp_port()
@@ -131,16 +131,23 @@ def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
                              "--mavlink", f"udpout:127.0.0.1:{port}", "--param", "MAV_GCS_SYSID=245",
                              "--tlog", "", "--status-every", "0"], stdout=subprocess.DEVNULL)
     result: dict = {}
-    t = threading.Thread(target=lambda: result.update(daemon.run(duration_s=12)), daemon=True)
+    # The daemon flies until the test stops it: no fixed run time to outlast a slow start.
+    t = threading.Thread(target=lambda: result.update(daemon.run(duration_s=120)), daemon=True)
     t.start()
     try:
-        deadline = time.monotonic() + 8
-        while daemon.stats.control_cycles < 20 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert daemon.stats.control_cycles >= 20, "the daemon never took control"
+        wait_until_serving(sitl, lambda: daemon.stats.control_cycles >= 20, "20 control cycles")
         sitl.send_signal(signal.SIGKILL)
         sitl.wait(timeout=5)
+        def heartbeat_lost() -> bool:
+            return any(e["reason"] == "vehicle heartbeat lost" for e in daemon.stats.failsafe_events)
+
+        end = time.monotonic() + 10
+        while not heartbeat_lost() and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(0.5)  # a few failsafe cycles after the event, for the log's tail
+        daemon.stop()
         t.join(timeout=20)
+        assert not t.is_alive(), "the daemon did not stop on request"
     finally:
         if sitl.poll() is None:
             sitl.kill()
