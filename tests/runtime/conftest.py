@@ -13,8 +13,8 @@ from runtime.daemon import Daemon, RuntimeConfig
 from runtime.reference_policy import write_reference_policy
 from sim_fmu.geodesy import ned_to_geodetic
 from sim_fmu.scenario import Scenario, load_scenario
+from sim_fmu.sitl.link import free_udp_port
 from sim_fmu.sitl.server import Sitl, SitlConfig
-from tests.sim_fmu.sitl.conftest import free_udp_port
 
 HARBOUR = Path(__file__).with_name("harbour.toml")
 COMPANION = 245

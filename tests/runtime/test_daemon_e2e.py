@@ -119,8 +119,9 @@ def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
     from runtime.daemon import Daemon, RuntimeConfig
     from runtime.reference_policy import write_reference_policy
     from sim_fmu.scenario import load_scenario
+    from sim_fmu.sitl.link import free_udp_port
+    from tests.processes import wait_until_serving
     from tests.runtime.conftest import HARBOUR, mission_file
-    from tests.sim_fmu.sitl.conftest import free_udp_port, wait_until_serving
 
     sc = load_scenario(HARBOUR)
     port = free_udp_port()
@@ -199,8 +200,9 @@ def test_decision_log_survives_a_killed_daemon(tmp_path):
 
     from runtime.reference_policy import write_reference_policy
     from sim_fmu.scenario import load_scenario
+    from sim_fmu.sitl.link import free_udp_port
+    from tests.processes import wait_until_serving
     from tests.runtime.conftest import HARBOUR, mission_file
-    from tests.sim_fmu.sitl.conftest import free_udp_port, wait_until_serving
 
     sc = load_scenario(HARBOUR)
     port = free_udp_port()
@@ -241,7 +243,8 @@ def test_daemon_process_stops_cleanly_on_sigterm(tmp_path):
     import time
 
     from runtime.reference_policy import write_reference_policy
-    from tests.sim_fmu.sitl.conftest import free_udp_port, wait_until_serving
+    from sim_fmu.sitl.link import free_udp_port
+    from tests.processes import wait_until_serving
 
     policy = write_reference_policy(tmp_path / "ref.onnx")
     logs = tmp_path / "logs"

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from runtime.daemon import Daemon, RuntimeConfig
 from runtime.reference_policy import write_reference_policy
-from tests.sim_fmu.sitl.conftest import free_udp_port
+from sim_fmu.sitl.link import free_udp_port
 
 
 def _valid_packets() -> list[bytes]:

@@ -263,7 +263,7 @@ def test_link_converts_units_and_rejects_invalid_or_foreign_packets(tmp_path):
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     from runtime.link import RuntimeLink
-    from tests.sim_fmu.sitl.conftest import free_udp_port
+    from sim_fmu.sitl.link import free_udp_port
 
     port = free_udp_port()
     link = RuntimeLink(f"udpin:127.0.0.1:{port}", 245, 1, (255,))

@@ -335,9 +335,8 @@ def test_injected_delay_holds_packets_back_in_simulated_time(sitl_factory):
 def test_tcpin_url_serves_a_tcp_client(tmp_path):
     import threading
 
+    from sim_fmu.sitl.link import free_udp_port
     from sim_fmu.sitl.server import Sitl, SitlConfig
-
-    from .conftest import free_udp_port
 
     port = free_udp_port()
     sitl = Sitl(SitlConfig(mavlink=f"tcpin:127.0.0.1:{port}", speed="10", tlog=None, status_every_s=0))

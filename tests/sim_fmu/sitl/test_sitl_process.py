@@ -10,8 +10,8 @@ import time
 import pytest
 
 from aquashield.cli import main
-
-from .conftest import free_udp_port, wait_until_serving
+from sim_fmu.sitl.link import free_udp_port
+from tests.processes import wait_until_serving
 
 
 @pytest.mark.parametrize("argv, message", [
