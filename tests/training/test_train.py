@@ -158,7 +158,7 @@ def _random_success_rate(episodes: int = 200) -> float:
 
 @pytest.mark.slow
 def test_short_rainbow_run_learns_and_ships_a_verified_policy(tmp_path):
-    cfg = TrainConfig(Algo.RAINBOW, tmp_path / "run", Arch.MLP, seed=0, episodes=700, verify_timeout_s=4,
+    cfg = TrainConfig(Algo.RAINBOW, tmp_path / "run", Arch.MLP, seed=0, episodes=500, verify_timeout_s=4,
                       progress=False)
     s = train(cfg)
     random_rate = _random_success_rate()
