@@ -120,7 +120,7 @@ def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
     from runtime.reference_policy import write_reference_policy
     from sim_fmu.scenario import load_scenario
     from sim_fmu.sitl.link import free_udp_port
-    from tests.processes import wait_until_serving
+    from tests.processes import wait_until, wait_until_serving
     from tests.runtime.conftest import HARBOUR, mission_file
 
     sc = load_scenario(HARBOUR)
@@ -139,12 +139,8 @@ def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
         wait_until_serving(sitl, lambda: daemon.stats.control_cycles >= 20, "20 control cycles")
         sitl.send_signal(signal.SIGKILL)
         sitl.wait(timeout=5)
-        def heartbeat_lost() -> bool:
-            return any(e["reason"] == "vehicle heartbeat lost" for e in daemon.stats.failsafe_events)
-
-        end = time.monotonic() + 10
-        while not heartbeat_lost() and time.monotonic() < end:
-            time.sleep(0.05)
+        wait_until(lambda: any(e["reason"] == "vehicle heartbeat lost" for e in daemon.stats.failsafe_events),
+                   "the heartbeat-lost failsafe", timeout_s=10)
         time.sleep(0.5)  # a few failsafe cycles after the event, for the log's tail
         daemon.stop()
         t.join(timeout=20)
