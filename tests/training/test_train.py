@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import pytest
 from shield.index import load_index
 from shield.network import load_onnx
 from sim_fmu.vector_env import AquaticNavVectorEnv
+from tests.processes import wait_until_serving
 from training.errors import TrainError
 from training.nets import Arch
 from training.population import PopulationConfig
@@ -55,14 +55,10 @@ def _kill_after_checkpoint(algo: Algo, out: Path, arch: Arch, episodes: int) -> 
     """Runs training in a child process and SIGKILLs it once a checkpoint beyond the first exists."""
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, algo.value, str(out), arch.value, str(episodes)],
                             cwd=Path(__file__).resolve().parents[2])
+    m = out / "metrics.csv"
     try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and proc.poll() is None:
-            m = out / "metrics.csv"
-            if (out / "checkpoint.pt").exists() and m.exists() and len(_rows(m)) > 12:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, "training ended before it could be killed"
+        wait_until_serving(proc, lambda: (out / "checkpoint.pt").exists() and m.exists() and len(_rows(m)) > 12,
+                           "a checkpoint beyond the first", timeout_s=240)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=30)
