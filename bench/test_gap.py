@@ -5,7 +5,9 @@ rougher sea and a 0.2 m/s cross current. This flies each policy (unshielded, as
 `aquashield evaluate`) on the two scenarios and on hybrids that change one thing at a time,
 and prints the share of targets reached:
 
-    python bench/test_gap.py [--episodes 300] [--policies policies/discrete.onnx ...]
+    python bench/test_gap.py [--episodes 300] [--seeds 0,1,2] [--policies policies/discrete.onnx ...]
+
+With several seeds each cell sums their episodes (``--episodes`` per seed).
 """
 
 from __future__ import annotations
@@ -34,9 +36,19 @@ def variants() -> dict[str, Scenario]:
     }
 
 
-def _run(args: tuple[str, str, Scenario, int]) -> tuple[str, str, dict]:
-    policy, label, scenario, episodes = args
-    return policy, label, evaluate_policy(policy, scenario, episodes, 0)
+def _run(args: tuple[str, str, Scenario, int, int]) -> tuple[str, str, dict]:
+    policy, label, scenario, episodes, seed = args
+    return policy, label, evaluate_policy(policy, scenario, episodes, seed)
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected comma-separated integers, e.g. 0,1,2") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected distinct seeds, e.g. 0,1,2")
+    return seeds
 
 
 def main() -> None:
@@ -44,20 +56,26 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--policies", nargs="+", default=[str(ROOT / "policies" / f"{n}.onnx")
                                                       for n in ("discrete", "continuous")])
+    ap.add_argument("--seeds", type=_seeds, default=[0], help="comma-separated evaluation seeds (default: 0)")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
-    jobs = [(p, label, sc, a.episodes) for p in a.policies for label, sc in variants().items()]
+    jobs = [(p, label, sc, a.episodes, seed)
+            for p in a.policies for label, sc in variants().items() for seed in a.seeds]
     with ProcessPoolExecutor(a.workers) as pool:
         results = list(pool.map(_run, jobs))
     names = [Path(p).stem for p in a.policies]
-    print(f"Targets reached over {a.episodes} episodes (seed 0), unshielded; collisions / time-outs in brackets.\n")
+    seeds = ", ".join(map(str, a.seeds))
+    print(f"Targets reached over {a.episodes * len(a.seeds)} episodes (seeds {seeds}), unshielded; collisions / "
+          "time-outs in brackets.\n")
     print("| scenario | " + " | ".join(names) + " |")
     print("|---|" + "---:|" * len(names))
     for label in variants():
         cells = []
         for p in a.policies:
-            r = next(r for q, lab, r in results if q == p and lab == label)
-            cells.append(f"{100 * r['success_rate']:.1f} % ({r['collisions']} / {r['timeouts']})")
+            rs = [r for q, lab, r in results if q == p and lab == label]
+            reached, n = sum(r["reached"] for r in rs), sum(r["episodes"] for r in rs)
+            collisions, timeouts = sum(r["collisions"] for r in rs), sum(r["timeouts"] for r in rs)
+            cells.append(f"{100 * reached / n:.1f} % ({collisions} / {timeouts})")
         print(f"| {label} | " + " | ".join(cells) + " |")
 
 
