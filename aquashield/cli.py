@@ -112,9 +112,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_bench_train(args: argparse.Namespace) -> int:
     from training.bench_train import BenchTrainConfig, run
 
-    seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip())
     algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
-    cfg = BenchTrainConfig(Path(args.out), seeds, args.episodes, algos, args.arch, args.jobs, args.verify_timeout,
+    cfg = BenchTrainConfig(Path(args.out), args.seeds, args.episodes, algos, args.arch, args.jobs, args.verify_timeout,
                            not args.no_verify, _backend(args))
     print(run(cfg, progress=sys.stderr.isatty(), summary_only=args.summary_only))
     print(f"curves: {cfg.out / 'curves.png'}; table: {cfg.out / 'table.md'}")
@@ -314,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     bv.set_defaults(func=_cmd_bench_verify)
     bt = bsub.add_parser("train", help="the paper's comparison: six algorithms over seeds, curves and IQM table")
     bt.add_argument("--out", default="bench_train", help="output folder (default: bench_train)")
-    bt.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default: 0,1,2)")
+    bt.add_argument("--seeds", type=seed_list, default="0,1,2", help="comma-separated seeds (default: 0,1,2)")
     bt.add_argument("--episodes", type=_positive_int, default=2000, help="episode budget per run (default: 2000)")
     bt.add_argument("--algos", default="rainbow,grainbow,per,ppo,gppo,peppo", help="comma-separated algorithms")
     bt.add_argument("--arch", choices=["lstm", "mlp"], default="mlp", help="network of every run (default: mlp)")
@@ -562,6 +561,17 @@ def _int_at_least(text: str, least: int) -> int:
 
 def _positive_int(text: str) -> int:
     return _int_at_least(text, 1)
+
+
+def seed_list(text: str) -> tuple[int, ...]:
+    """An argparse type: distinct non-negative integers separated by commas ("0,1,2")."""
+    try:
+        seeds = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of seeds, e.g. 0,1,2") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct non-negative seeds, e.g. 0,1,2")
+    return seeds
 
 
 def _non_negative_int(text: str) -> int:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.cli import seed_list
 from aquashield.evaluate import evaluate_policy
 from training.ship import candidate_models
 
@@ -50,9 +51,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ensemble", type=int, metavar="K",
                     help="evaluate one ensemble per group, of the first K candidates of each run")
-    ap.add_argument("--seeds", default="0", help="comma-separated evaluation seeds (default: 0)")
+    ap.add_argument("--seeds", type=seed_list, default="0", help="comma-separated evaluation seeds (default: 0)")
     a = ap.parse_args()
-    seeds = [int(x) for x in a.seeds.split(",")]
+    seeds = list(a.seeds)
     if a.ensemble is not None:
         if a.ensemble < 1:
             ap.error(f"--ensemble {a.ensemble}: give the number of candidates per run, at least 1")
@@ -64,7 +65,8 @@ def main() -> None:
         reached: dict[str, int] = {}  # targets per model over all seeds
         for (m, _), r in pool.map(_run, jobs):
             reached[m] = reached.get(m, 0) + r["reached"]
-    print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes (seeds {a.seeds}), unshielded.\n")
+    listed = ",".join(map(str, seeds))
+    print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes (seeds {listed}), unshielded.\n")
     print("| group | run | models | per model | mean |")
     print("|---|---|---:|---|---:|")
     for label, runs in a.groups:
@@ -97,7 +99,7 @@ def _ensembles(a: argparse.Namespace, seeds: list[int]) -> None:
             results = dict(pool.map(_run, jobs))
     print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes per seed, unshielded, by ensembles of "
           f"the first {a.ensemble} candidates of each run.\n")
-    print(f"| group | members | per seed ({a.seeds}) | all |")
+    print(f"| group | members | per seed ({','.join(map(str, seeds))}) | all |")
     print("|---|---:|---|---:|")
     for label, _ in a.groups:
         per = [results[(models[label], s)]["reached"] for s in seeds]

@@ -17,6 +17,7 @@ import dataclasses
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from aquashield.cli import seed_list
 from aquashield.evaluate import evaluate_policy
 from sim_fmu.scenario import Current, Scenario, load_scenario
 
@@ -41,22 +42,12 @@ def _run(args: tuple[str, str, Scenario, int, int]) -> tuple[str, str, dict]:
     return policy, label, evaluate_policy(policy, scenario, episodes, seed)
 
 
-def _seeds(text: str) -> list[int]:
-    try:
-        seeds = [int(s) for s in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected comma-separated integers, e.g. 0,1,2") from None
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected distinct seeds, e.g. 0,1,2")
-    return seeds
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--policies", nargs="+", default=[str(ROOT / "policies" / f"{n}.onnx")
                                                       for n in ("discrete", "continuous")])
-    ap.add_argument("--seeds", type=_seeds, default=[0], help="comma-separated evaluation seeds (default: 0)")
+    ap.add_argument("--seeds", type=seed_list, default="0", help="comma-separated evaluation seeds (default: 0)")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
     jobs = [(p, label, sc, a.episodes, seed)

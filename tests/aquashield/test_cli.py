@@ -46,6 +46,11 @@ def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
     out = run("tour", "--scenario", "varied", "--out", str(tmp_path / "varied"))
     assert out.returncode == 2 and "draws a new obstacle layout every episode" in out.stderr
     assert not (tmp_path / "varied").exists()  # refused before anything is written
+    for seeds, message in (("1,x", "'1,x' is not a comma-separated list of seeds"),
+                           ("0,0", "'0,0': expected distinct non-negative seeds")):
+        out = run("bench", "train", "--seeds", seeds, "--out", str(tmp_path / "bench"))
+        assert out.returncode == 2 and f"argument --seeds: {message}" in out.stderr and "Traceback" not in out.stderr
+    assert not (tmp_path / "bench").exists()
 
 
 def test_bench_sim_prints_all_four_figures_and_the_ratio():
