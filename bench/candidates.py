@@ -53,7 +53,7 @@ def main() -> None:
                     help="evaluate one ensemble per group, of the first K candidates of each run")
     ap.add_argument("--seeds", type=seed_list, default="0", help="comma-separated evaluation seeds (default: 0)")
     a = ap.parse_args()
-    seeds = list(a.seeds)
+    seeds = a.seeds
     if a.ensemble is not None:
         if a.ensemble < 1:
             ap.error(f"--ensemble {a.ensemble}: give the number of candidates per run, at least 1")
@@ -80,7 +80,7 @@ def main() -> None:
               f"**{np.mean(every):.1f} %** |")
 
 
-def _ensembles(a: argparse.Namespace, seeds: list[int]) -> None:
+def _ensembles(a: argparse.Namespace, seeds: tuple[int, ...]) -> None:
     import onnx
 
     from training.ensemble import average_models
