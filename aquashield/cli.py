@@ -88,7 +88,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                       backend=_backend(args),
                       population=PopulationConfig(every=args.population_every, workers=args.workers),
                       teacher=Path(args.teacher) if args.teacher else None,
-                      distill=DistillConfig(student=args.student or "continuous"))
+                      distill=DistillConfig(student=args.student or "continuous"),
+                      collision_margin_m=args.collision_margin)
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     if cfg.resume:
@@ -360,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     t.add_argument("--num-envs", type=_positive_int, default=8, help="boats simulated together (default: 8)")
     t.add_argument("--scenario", default="training", help="training scenario name or TOML (default: training)")
+    t.add_argument("--collision-margin", type=_collision_margin, metavar="M",
+                   help="in training, count a collision once the hull comes within M metres of an obstacle, on "
+                        "the training scenario and the population's tour (default: the scenarios' own, 0)")
     t.add_argument("--checkpoint-every", type=_positive_int, default=100, help="episodes between checkpoints "
                    "(default: 100)")
     t.add_argument("--best-k", type=_positive_int, default=5, help="best policies kept (default: 5)")
@@ -576,6 +580,19 @@ def seed_list(text: str) -> tuple[int, ...]:
 
 def _non_negative_int(text: str) -> int:
     return _int_at_least(text, 0)
+
+
+def _collision_margin(text: str) -> float:
+    from sim_fmu.scenario import ScenarioError, check_collision_margin
+
+    try:
+        margin = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a distance in metres, e.g. 0.3") from None
+    try:
+        return check_collision_margin(margin, "M")
+    except ScenarioError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 _OUR_PACKAGES = ("aquashield", "sim_fmu", "shield", "training", "runtime")

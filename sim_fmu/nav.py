@@ -85,6 +85,7 @@ class NavTask:
         self._scale = r.distance_scale_per_m
         self._terminal_reward = np.array([0.0, r.reach, r.collision])
         self._radius = scenario.targets.radius_m
+        self._collision_margin = scenario.episode.collision_margin_m
         self._range, self._dmax = scenario.sensors.lidar_range_m, scenario.distance_normaliser_m
 
     def close(self) -> None:
@@ -216,7 +217,7 @@ class NavTask:
         d, b = target_geometry(self._north, self._east, self._heading, self._target_n, self._target_e,
                                out=(self._dist, self._bear))
         obs = build_observation(self._lidar, self._range, d, b, self._dmax, out=self.obs)
-        collided = np.less_equal(self._clearance, 0.0, out=self._collided)
+        collided = np.less_equal(self._clearance, self._collision_margin, out=self._collided)
         reached = np.less_equal(d, self._radius, out=self._reached)
         reached &= ~collided
         # outcome 0 = sailing on, 1 = reached, 2 = collided (a collision wins over reaching)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from enum import Enum
 from functools import cached_property
 from pathlib import Path
@@ -142,6 +142,10 @@ class Episode:
     keep_pose_after_success: bool = True
     """After reaching a target the boat sails on to the next one (the paper's protocol)
     instead of being reset; after a collision or a time-out it is always reset."""
+    collision_margin_m: float = 0.0
+    """A collision counts once the hull's clearance falls to this many metres (0: at
+    contact). A training margin: a policy that learns to keep it has that much room left
+    for a current or a layout it has not seen. Evaluate with 0."""
 
 
 @dataclass(frozen=True)
@@ -568,7 +572,29 @@ def _validate(s: Scenario, where: str) -> None:
             raise ScenarioError(f"{where}: start.poses[{i}] = ({n}, {e}) leaves the hull touching an obstacle")
     if s.episode.time_limit_s <= 0:
         raise ScenarioError(f"{where}: episode.time_limit_s must be positive")
+    check_collision_margin(s.episode.collision_margin_m, f"{where}: episode.collision_margin_m")
     s.faults.validate(where)
+
+
+MAX_COLLISION_MARGIN_M = 1.0
+"""Margins stay below this: the shipped scenarios start a boat with its centre 2.5 m from
+any obstacle, about 1.4 m for the hull's corners, and a margin near that would end
+episodes as they begin."""
+
+
+def check_collision_margin(margin_m: float, what: str) -> float:
+    """``margin_m`` if it is a usable collision margin, else a :class:`ScenarioError` naming ``what``."""
+    if not (math.isfinite(margin_m) and 0.0 <= margin_m < MAX_COLLISION_MARGIN_M):
+        raise ScenarioError(f"{what} = {margin_m} must lie in [0, {MAX_COLLISION_MARGIN_M}) metres "
+                            "(0: a collision at contact)")
+    return margin_m
+
+
+def with_collision_margin(spec: str | Path | Scenario, margin_m: float) -> Scenario:
+    """The scenario ``spec`` with its ``episode.collision_margin_m`` set to ``margin_m``."""
+    sc = load_scenario(spec)
+    check_collision_margin(margin_m, "collision margin")
+    return replace(sc, episode=replace(sc.episode, collision_margin_m=margin_m))
 
 
 def load_scenario(spec: str | Path | Scenario) -> Scenario:

@@ -29,6 +29,7 @@ from torch import nn
 
 from aquashield.backend import LOCAL, Backend
 from sim_fmu.contract import ActionMode
+from sim_fmu.scenario import Scenario, TargetMode, load_scenario
 from training.nets import PolicyNet
 
 
@@ -55,8 +56,8 @@ class PopulationConfig:
     """Evaluation worker processes."""
     replay_share: float = 0.25
     """Share of evaluation transitions that Rainbow adds to its replay."""
-    scenario: str = "evaluation"
-    """Scenario whose fixed target tour gives the fitness."""
+    scenario: str | Scenario = "evaluation"
+    """Scenario whose fixed target tour gives the fitness (name, TOML path or loaded)."""
 
 
 def mutate(params: dict[str, torch.Tensor], p: float, scale: float, rng: np.random.Generator
@@ -117,7 +118,6 @@ def _evaluate_group(args) -> list[TourResult]:
     """Worker: sails the tour with each individual on its own boat of one vector env."""
     factory, individuals, scenario, seed, keep_transitions = args
     torch.set_num_threads(1)
-    from sim_fmu.scenario import TargetMode, load_scenario
     from sim_fmu.vector_env import AquaticNavVectorEnv
 
     sc = load_scenario(scenario)

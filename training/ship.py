@@ -92,6 +92,8 @@ def train_command(run: Path, summary: dict) -> str:
     scenario = run_scenario(summary)
     return (f"aquashield train --algo {summary['algo']} --arch {summary['arch']} --seed {summary['seed']} "
             f"--episodes {summary['episodes']}" + ("" if scenario == "training" else f" --scenario {scenario}")
+            + (f" --collision-margin {summary['collision_margin_m']}" if summary.get("collision_margin_m") is not None
+               else "")
             + (f" --teacher {summary['teacher']['file']}" if summary.get("teacher") else "")
             + (f" --student {summary['action']}" if summary["algo"] == "distill" and "action" in summary else "")
             + f" --out {run}")

@@ -39,6 +39,7 @@ import torch
 from aquashield.backend import LOCAL, Backend
 from aquashield.files import write_atomic
 from sim_fmu.contract import ActionMode
+from sim_fmu.scenario import Scenario, check_collision_margin, load_scenario, with_collision_margin
 from sim_fmu.vector_env import AquaticNavVectorEnv
 from training.distill import Distill, DistillConfig
 from training.errors import TrainError
@@ -92,6 +93,10 @@ class TrainConfig:
     """Boats stepped together in one FMU instance."""
     scenario: str = "training"
     """Training scenario (name or TOML path)."""
+    collision_margin_m: float | None = None
+    """Train with a collision counted once the hull's clearance falls to this many metres,
+    on the training scenario and on the population's evaluation tour alike
+    (``episode.collision_margin_m``); None: each scenario's own (0 in the shipped ones)."""
     checkpoint_every: int = 100
     """Episodes between checkpoints (and best-k candidates)."""
     best_k: int = 5
@@ -128,6 +133,8 @@ class TrainConfig:
             raise ValueError(f"num_envs={self.num_envs} must be at least 1")
         if self.checkpoint_every < 1:
             raise ValueError(f"checkpoint_every={self.checkpoint_every} must be at least 1")
+        if self.collision_margin_m is not None:
+            check_collision_margin(self.collision_margin_m, "collision_margin_m")
         if self.best_k < 1:
             raise ValueError(f"best_k={self.best_k} must be at least 1")
         if self.workers < 1:
@@ -210,6 +217,11 @@ class Trainer:
         self.prog = Progress(next_population=cfg.population.every, next_checkpoint=cfg.checkpoint_every)
         self.commit = git_commit()
 
+    def _scenario(self, spec: str) -> Scenario:
+        """The scenario ``spec`` with the run's collision margin, if it sets one."""
+        m = self.cfg.collision_margin_m
+        return load_scenario(spec) if m is None else with_collision_margin(spec, m)
+
     # ------------------------------------------------------------- the loop
     def run(self) -> dict:
         cfg, out = self.cfg, self.out
@@ -223,7 +235,7 @@ class Trainer:
                              "another --out")
         out.mkdir(parents=True, exist_ok=True)
         (out / "best").mkdir(exist_ok=True)
-        env = AquaticNavVectorEnv(cfg.num_envs, cfg.scenario, self.mode)
+        env = AquaticNavVectorEnv(cfg.num_envs, self._scenario(cfg.scenario), self.mode)
         evaluator = None
         try:
             obs, _ = env.reset(seed=cfg.seed)
@@ -235,7 +247,8 @@ class Trainer:
             p = self.prog
             self._open_metrics(resume=cfg.resume)
             if cfg.algo.blend is not None:
-                evaluator = Evaluator(self._policy_factory(), cfg.population, cfg.backend)
+                tour = replace(cfg.population, scenario=self._scenario(cfg.population.scenario))
+                evaluator = Evaluator(self._policy_factory(), tour, cfg.backend)
             bar = self._bar()
             t_last = time.perf_counter()
             while p.episodes < cfg.episodes:
@@ -339,8 +352,6 @@ class Trainer:
 
     # --------------------------------------------------------- best and export
     def _metadata(self, extra: dict | None = None) -> dict[str, str]:
-        from sim_fmu.scenario import load_scenario
-
         sc = load_scenario(self.cfg.scenario)
         scales = {"lidar_range_m": sc.sensors.lidar_range_m, "distance_max_m": sc.distance_normaliser_m}
         teacher = getattr(self.agent, "teacher", None)
@@ -448,7 +459,7 @@ class Trainer:
         else:
             write_atomic(out / "policy.onnx", (out / "final.onnx").read_bytes())
         summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "action": self.mode.value, "seed": cfg.seed,
-                   "scenario": cfg.scenario,
+                   "scenario": cfg.scenario, "collision_margin_m": cfg.collision_margin_m,
                    "episodes": p.episodes,
                    "steps": p.steps, "final_success_rate": p.success_rate, "episodes_to_95": p.episode_to_95,
                    "wall_to_95_s": p.wall_to_95_s, "wall_s": p.wall_s,
@@ -483,7 +494,6 @@ def verify_policy(model: Path, discrete: bool, scenario: str, timeout_s: float, 
     report; returns one summary row per property."""
     from shield.verify import VerifyConfig, run_verify
     from sim_fmu.nav import CONTROL_PERIOD_S
-    from sim_fmu.scenario import load_scenario
 
     spec = property_file(discrete)
     horizon = round(load_scenario(scenario).episode.time_limit_s / CONTROL_PERIOD_S)
@@ -502,6 +512,8 @@ the command line does not set), except the fields named, which the command line 
 
 LEGACY_ON_RESUME = {"distill": {"obey_properties": False, "student": "continuous"}}
 """Settings added since a checkpoint was written, with the value its run had without them."""
+LEGACY_TOP_ON_RESUME = {"collision_margin_m": None}
+"""The same for the settings outside the groups."""
 
 
 def _as_saved(mine: dict, theirs: dict) -> tuple[dict, dict]:
@@ -509,7 +521,7 @@ def _as_saved(mine: dict, theirs: dict) -> tuple[dict, dict]:
     checkpoint's gets the legacy values of the settings added since it was written, and only
     the settings it then holds are compared (one added since without a legacy value keeps its
     default, which the run had in effect)."""
-    mine, theirs = dict(mine), dict(theirs)
+    mine, theirs = dict(mine), LEGACY_TOP_ON_RESUME | dict(theirs)
     for group, value in theirs.items():
         if isinstance(value, dict) and isinstance(mine.get(group), dict):
             theirs[group] = LEGACY_ON_RESUME.get(group, {}) | value

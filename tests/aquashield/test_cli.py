@@ -51,6 +51,10 @@ def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
         out = run("bench", "train", "--seeds", seeds, "--out", str(tmp_path / "bench"))
         assert out.returncode == 2 and f"argument --seeds: {message}" in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "bench").exists()
+    for margin, message in (("1.5", "M = 1.5 must lie in [0, 1.0) metres"), ("x", "'x' is not a distance in metres")):
+        out = run("train", "--algo", "per", "--out", str(tmp_path / "margin"), "--collision-margin", margin)
+        assert out.returncode == 2 and f"argument --collision-margin: {message}" in out.stderr
+    assert not (tmp_path / "margin").exists()
 
 
 def test_bench_sim_prints_all_four_figures_and_the_ratio():

@@ -175,3 +175,29 @@ def test_bad_actions_are_refused_with_the_value():
             env.step(np.array([np.nan, 0.5]))
     finally:
         env.close()
+
+
+def test_a_collision_margin_ends_the_episode_before_contact():
+    """With ``episode.collision_margin_m`` the boat sailing at a buoy dead ahead is stopped
+    as a collision once its bow comes within the margin, some steps before the contact."""
+    ends = {}
+    for margin in (0.0, 0.5):
+        sc = scenario_with(circles=(Circle(8.0, 0.0, 1.0),), boxes=(),
+                           start=Start(StartMode.FIXED, ((0.0, 0.0, 0.0),)),
+                           targets=Targets(TargetMode.SEQUENCE, ((0.0, 20.0),)),
+                           episode=Episode(collision_margin_m=margin))
+        env = AquaticNavEnv(sc)
+        try:
+            env.reset(seed=0)
+            steps, terminated = 0, False
+            while not terminated and steps < 100:
+                _obs, reward, terminated, _truncated, info = env.step(int(Action.STRAIGHT))
+                steps += 1
+            assert terminated and info["collision"] and reward < -0.9
+            ends[margin] = steps, env.unwrapped.position_m[0]
+        finally:
+            env.close()
+    # The bow is 1 m ahead of the centre: contact with the buoy's rim at 7 m puts the centre
+    # at 6 m; the margin stops the boat at the first step past 5.5 m (0.3 m a step at full speed).
+    assert ends[0.5][0] < ends[0.0][0]
+    assert 5.5 <= ends[0.5][1] < 5.5 + 0.31 < 6.0 <= ends[0.0][1]

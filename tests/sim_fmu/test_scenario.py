@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sim_fmu.scenario import ScenarioError, TargetMode, load_scenario
+from sim_fmu.scenario import SCENARIO_DIR, ScenarioError, TargetMode, load_scenario, with_collision_margin
 
 
 @pytest.mark.parametrize("name", ["training", "evaluation", "test", "varied"])
@@ -126,3 +127,23 @@ def test_bad_random_layouts_are_refused_with_the_key(tmp_path, extra, message):
     path.write_text(text.replace("[random_layout]", "[random_layout]\n" + extra))
     with pytest.raises(ScenarioError, match=message):
         load_scenario(path)
+
+
+@pytest.mark.parametrize("margin, message", [("-0.1", r"must lie in \[0, 1.0\) metres"),
+                                             ("1.0", r"must lie in \[0, 1.0\) metres"),
+                                             ("nan", "must be a finite number")])
+def test_a_collision_margin_outside_its_range_is_refused_with_the_key(tmp_path, margin, message):
+    text = (SCENARIO_DIR / "training.toml").read_text()
+    path = tmp_path / "margin.toml"
+    path.write_text(text.replace("[episode]", f"[episode]\ncollision_margin_m = {margin}"))
+    with pytest.raises(ScenarioError, match=rf"episode.collision_margin_m = {margin} {message}"):
+        load_scenario(path)
+    with pytest.raises(ScenarioError, match=r"collision margin = .* must lie in \[0, 1.0\) metres"):
+        with_collision_margin("training", float(margin))
+
+
+def test_with_collision_margin_changes_only_the_margin():
+    base = load_scenario("evaluation")
+    sc = with_collision_margin("evaluation", 0.3)
+    assert sc.episode.collision_margin_m == 0.3 and base.episode.collision_margin_m == 0.0
+    assert replace(sc, episode=base.episode) == base

@@ -19,7 +19,7 @@ from shield.index import load_index
 from training.nets import Arch
 from training.ppo import PPOConfig
 from training.rainbow import RainbowConfig
-from training.ship import ShipConfig, ShipError, ship
+from training.ship import ShipConfig, ShipError, ship, train_command
 from training.train import Algo, TrainConfig, train
 
 
@@ -137,3 +137,13 @@ def test_unusable_runs_are_refused_with_the_fix(runs, tmp_path):
                         "--dest", str(tmp_path / "dest")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "not a finished, verified training run" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_the_recorded_train_command_gives_a_collision_margin_where_the_run_had_one():
+    summary = {"algo": "per", "arch": "mlp", "seed": 1, "episodes": 2000, "scenario": "training"}
+    base = "aquashield train --algo per --arch mlp --seed 1 --episodes 2000"
+    assert train_command(Path("runs/per_s1"), summary) == f"{base} --out runs/per_s1"
+    assert (train_command(Path("runs/per_s1"), summary | {"collision_margin_m": None})
+            == f"{base} --out runs/per_s1")
+    assert (train_command(Path("runs/per_s1"), summary | {"collision_margin_m": 0.3})
+            == f"{base} --collision-margin 0.3 --out runs/per_s1")

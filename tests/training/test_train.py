@@ -24,7 +24,7 @@ from training.nets import Arch
 from training.population import PopulationConfig
 from training.ppo import PPOConfig
 from training.rainbow import RainbowConfig
-from training.train import Algo, TrainConfig, git_commit, resume_settings, train
+from training.train import Algo, TrainConfig, Trainer, git_commit, resume_settings, train
 
 SMALL_RAINBOW = RainbowConfig(buffer=2000, learning_starts=200, batch=32)
 SMALL_PPO = PPOConfig(rollout=32, minibatch=64, epochs=2)
@@ -118,6 +118,22 @@ def test_resume_keeps_the_agent_settings_the_run_started_with(tmp_path):
         train(resume_settings(replace(now, seed=6, episodes=24))[0])
     # Without a readable checkpoint nothing changes; the trainer says what is wrong.
     assert resume_settings(replace(now, out=tmp_path / "none")) == (replace(now, out=tmp_path / "none"), [])
+
+
+def test_a_collision_margin_applies_to_training_and_the_tour_and_is_kept_on_resume(tmp_path):
+    cfg = _cfg(Algo.PER, tmp_path / "run", episodes=8, collision_margin_m=0.3)
+    trainer = Trainer(cfg)
+    for spec in (cfg.scenario, cfg.population.scenario):
+        assert trainer._scenario(spec).episode.collision_margin_m == 0.3
+    assert Trainer(replace(cfg, collision_margin_m=None))._scenario(cfg.scenario).episode.collision_margin_m == 0.0
+    s = train(cfg)
+    assert s["collision_margin_m"] == 0.3
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["collision_margin_m"] == 0.3
+    with pytest.raises(TrainError, match=r"other settings \(collision_margin_m\).*0.3.*here 0.5"):
+        train(replace(cfg, episodes=16, resume=True, collision_margin_m=0.5))
+    with pytest.raises(ValueError, match=r"collision_margin_m = 1.5 must lie in \[0, 1.0\) metres"):
+        train(replace(cfg, out=tmp_path / "bad", collision_margin_m=1.5))
+    assert not (tmp_path / "bad").exists()
 
 
 @pytest.mark.parametrize("algo", [Algo.PER, Algo.GPPO])
