@@ -93,10 +93,6 @@ class TrainConfig:
     """Boats stepped together in one FMU instance."""
     scenario: str = "training"
     """Training scenario (name or TOML path)."""
-    collision_margin_m: float | None = None
-    """Train with a collision counted once the hull's clearance falls to this many metres,
-    on the training scenario and on the population's evaluation tour alike
-    (``episode.collision_margin_m``); None: each scenario's own (0 in the shipped ones)."""
     checkpoint_every: int = 100
     """Episodes between checkpoints (and best-k candidates)."""
     best_k: int = 5
@@ -120,6 +116,10 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
+    collision_margin_m: float | None = None
+    """Train with a collision counted once the hull's clearance falls to this many metres,
+    on the training scenario and on the population's evaluation tour alike
+    (``episode.collision_margin_m``); None: each scenario's own (0 in the shipped ones)."""
 
     @property
     def discrete(self) -> bool:

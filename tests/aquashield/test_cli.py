@@ -79,9 +79,11 @@ def test_tour_writes_a_summary_and_a_trajectory_png(tmp_path):
 def test_train_runs_as_a_process_and_refuses_bad_requests(tmp_path):
     out = tmp_path / "run"
     cp = run("train", "--algo", "ppo", "--arch", "mlp", "--episodes", "4", "--num-envs", "2", "--out", str(out),
-             "--no-verify")
+             "--no-verify", "--collision-margin", "0.25")
     assert cp.returncode == 0, cp.stderr
     assert "ppo (mlp, seed 0): success rate" in cp.stdout and (out / "policy.onnx").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["collision_margin_m"] == 0.25
     again = run("train", "--algo", "ppo", "--arch", "mlp", "--episodes", "4", "--num-envs", "2", "--out", str(out))
     assert again.returncode == 2 and "pass --resume" in again.stderr and "Traceback" not in again.stderr
     missing = run("train", "--algo", "per", "--out", str(tmp_path / "none"), "--resume")
