@@ -24,7 +24,9 @@ from .test_train import _cfg, _rows
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "policies" / "discrete.onnx"
-ROLLOUTS = 10
+ROLLOUTS = 20
+"""PPO updates in the pull test: with 10 the recurrent learner came within 0.79 of its start
+to the teacher shipped since commit 36c63a4 (0.70 feed-forward), with 20 within 0.63 (0.54)."""
 
 
 def _obs(n: int, seed: int = 0) -> np.ndarray:
