@@ -53,11 +53,11 @@ def main() -> None:
                     help="evaluate one ensemble per group, of the first K candidates of each run")
     ap.add_argument("--seeds", type=seed_list, default="0", help="comma-separated evaluation seeds (default: 0)")
     a = ap.parse_args()
-    seeds = a.seeds
+    seeds, listed = a.seeds, ",".join(map(str, a.seeds))
     if a.ensemble is not None:
         if a.ensemble < 1:
             ap.error(f"--ensemble {a.ensemble}: give the number of candidates per run, at least 1")
-        _ensembles(a, seeds)
+        _ensembles(a, seeds, listed)
         return
     jobs = [(str(m), a.scenario, a.episodes, s) for _, runs in a.groups for r in runs for m in candidate_models(r)
             for s in seeds]
@@ -65,7 +65,6 @@ def main() -> None:
         reached: dict[str, int] = {}  # targets per model over all seeds
         for (m, _), r in pool.map(_run, jobs):
             reached[m] = reached.get(m, 0) + r["reached"]
-    listed = ",".join(map(str, seeds))
     print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes (seeds {listed}), unshielded.\n")
     print("| group | run | models | per model | mean |")
     print("|---|---|---:|---|---:|")
@@ -80,7 +79,7 @@ def main() -> None:
               f"**{np.mean(every):.1f} %** |")
 
 
-def _ensembles(a: argparse.Namespace, seeds: tuple[int, ...]) -> None:
+def _ensembles(a: argparse.Namespace, seeds: tuple[int, ...], listed: str) -> None:
     import onnx
 
     from training.ensemble import average_models
@@ -99,7 +98,7 @@ def _ensembles(a: argparse.Namespace, seeds: tuple[int, ...]) -> None:
             results = dict(pool.map(_run, jobs))
     print(f"Targets reached on {a.scenario!r} over {a.episodes} episodes per seed, unshielded, by ensembles of "
           f"the first {a.ensemble} candidates of each run.\n")
-    print(f"| group | members | per seed ({','.join(map(str, seeds))}) | all |")
+    print(f"| group | members | per seed ({listed}) | all |")
     print("|---|---:|---|---:|")
     for label, _ in a.groups:
         per = [results[(models[label], s)]["reached"] for s in seeds]
