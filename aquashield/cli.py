@@ -138,6 +138,7 @@ def _cmd_ship(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from aquashield.evaluate import evaluate_policy
+    from sim_fmu.contract import LEG_BRAKE
 
     if args.shield:  # a wrong or damaged index is refused before the unshielded run, not after it
         from runtime.policy import Policy
@@ -148,9 +149,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     for label, shield in runs:
         r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield,
                             progress=sys.stderr.isatty(), repair=args.shield_repair,
-                            continuous_repair=args.shield_repair_continuous)
+                            continuous_repair=args.shield_repair_continuous,
+                            leg_brake=None if args.no_leg_brake else LEG_BRAKE)
         line = (f"{label:>10}: {r['reached']}/{r['episodes']} targets ({100 * r['success_rate']:.1f} %), "
-                f"{r['collisions']} collisions, {r['timeouts']} time-outs")
+                f"{r['collisions']} collisions, {r['timeouts']} time-outs, {r['brake_steps']} leg-brake steps")
         if shield:
             p = r["unshielded_paired"]
             line += (f"; {r['interventions']} interventions in {r['decisions']} decisions, "
@@ -429,6 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="how the shield replaces a continuous policy's forbidden command: ahead, the nearest "
                          "obeying command moved ahead on both motors to the policy's forward power (the runtime's "
                          "default); nearest, the nearest obeying command alone")
+    ev.add_argument("--no-leg-brake", action="store_true",
+                    help="fly without the vehicle's brake before a new target more than 60 degrees off the bow "
+                         "(the runtime's leg_brake_angle_deg; on by default, as the daemon flies)")
     ev.set_defaults(func=_cmd_evaluate)
 
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.files import write_atomic
+from sim_fmu.contract import LEG_BRAKE
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 COMPANION_SYSID = 245
@@ -60,6 +61,7 @@ class DemoSummary:
     targets_reached: int
     collisions: int
     shield_interventions: int
+    leg_brakes: int
     deadline_misses: int
     failsafe_cycles: int
     latency_p50_ms: float | None
@@ -73,7 +75,8 @@ class DemoSummary:
                else "n/a")
         return (f"demo ({self.policy} policy, shield {'on' if self.shield else 'off'}, scenario {self.scenario}): "
                 f"{self.targets_reached}/{self.targets} targets reached, {self.collisions} collisions, "
-                f"{self.shield_interventions} shield interventions, {self.deadline_misses} deadline misses, "
+                f"{self.shield_interventions} shield interventions, {self.leg_brakes} leg brakes, "
+                f"{self.deadline_misses} deadline misses, "
                 f"{self.failsafe_cycles} failsafe cycles; cycle latency p50/p99 {lat}; "
                 f"{self.simulated_s:.0f} s simulated in {self.wall_clock_s:.1f} s wall; output in {self.out}/")
 
@@ -230,7 +233,7 @@ def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dic
             continue
         pts.append((r["pos"][0] + off[0], r["pos"][1] + off[1]))
         sh = r.get("shield")
-        states.append("shield replaced" if sh and sh["replaced"] else
+        states.append("leg brake" if r["state"] == "brake" else "shield replaced" if sh and sh["replaced"] else
                       "shield in force" if sh and sh["in_force"] else "policy")
     targets = mission_points(scenario, cfg.seed, cfg.targets)[1]
     reached = [i < summary.targets_reached for i in range(len(targets))]
@@ -243,6 +246,8 @@ def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dic
              f"| targets reached | {summary.targets_reached} / {summary.targets} |",
              f"| collisions | {summary.collisions} |",
              f"| shield interventions | {summary.shield_interventions} |",
+             f"| leg brakes (stops before a target more than {LEG_BRAKE.angle_deg:.0f}° off the bow) | "
+             f"{summary.leg_brakes} |",
              f"| deadline misses | {summary.deadline_misses} |",
              f"| failsafe cycles | {summary.failsafe_cycles} |"]
     for part in ("total", "filter", "policy", "shield", "io"):
@@ -253,7 +258,8 @@ def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dic
     lines += [f"| simulated / wall-clock | {summary.simulated_s:.0f} s / {summary.wall_clock_s:.1f} s |", "",
               "![trajectory](trajectory.png)", "",
               "Path colours: policy's own action, shield in force (a property's precondition holds and its region "
-              "is violated or unknown), shield replaced the action, failsafe.", "",
+              "is violated or unknown), shield replaced the action, leg brake (both motors astern before a target "
+              "far off the bow, no policy decision), failsafe.", "",
               "## Policy", "", f"- file: `{policy_path}`", f"- shield index: `{index}`" if index else "- no index",
               *provenance_markdown(provenance), "",
               "## Files", "",
@@ -368,7 +374,7 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
         policy=cfg.policy if cfg.policy in ("discrete", "continuous", "reference") else str(policy_path),
         scenario=scenario.name, shield=index is not None, targets=len(targets),
         targets_reached=rt["targets_reached"], collisions=status["collisions"],
-        shield_interventions=rt["interventions"], deadline_misses=rt["deadline_misses"],
+        shield_interventions=rt["interventions"], leg_brakes=rt["leg_brakes"], deadline_misses=rt["deadline_misses"],
         failsafe_cycles=rt["failsafe_cycles"], latency_p50_ms=lat["p50"] if lat else None,
         latency_p99_ms=lat["p99"] if lat else None, simulated_s=status["time_s"], wall_clock_s=wall, out=str(out))
     write_atomic(out / "summary.json", json.dumps(asdict(summary), indent=1))

@@ -6,7 +6,9 @@ its target, at a collision or at the time limit, and ``reset()`` then starts the
 (after a success the boat keeps its pose and speed and gets a new target, the paper's
 protocol; after a failure it starts afresh). The recurrent state is zeroed
 at every new target. A discrete policy's actions map to motor powers through the table in
-its own metadata, as the runtime flies them.
+its own metadata, as the runtime flies them. A new target far off the bow is preceded by the
+vehicle's leg brake (:class:`~sim_fmu.contract.LegBrake`), as the onboard daemon applies it;
+its steps take no policy decision.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from sim_fmu.contract import LEG_BRAKE, LegBrake
 
 if TYPE_CHECKING:
     from sim_fmu.scenario import Scenario
@@ -27,7 +31,7 @@ as one that came soon after an intervention."""
 
 def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test", episodes: int = 48, seed: int = 0,
                     shield: str | Path | None = None, progress: bool = False, repair: str = "nearest",
-                    continuous_repair: str = "ahead") -> dict:
+                    continuous_repair: str = "ahead", leg_brake: LegBrake | None = LEG_BRAKE) -> dict:
     """Targets reached, collisions and time-outs over ``episodes`` episodes.
 
     With ``shield`` (the policy's index) every decision passes the runtime's
@@ -40,8 +44,9 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     ``shield_prevented_collisions`` the reverse, and ``unshielded_paired`` the unshielded
     outcomes from the same starts. ``repair`` is the guard's rule for a discrete policy's
     forbidden action (:data:`runtime.guard.REPAIRS`), ``continuous_repair`` for a continuous
-    policy's forbidden command (:data:`runtime.guard.CONTINUOUS_REPAIRS`). ``progress`` shows a progress bar over the
-    episodes."""
+    policy's forbidden command (:data:`runtime.guard.CONTINUOUS_REPAIRS`). ``leg_brake`` is the
+    vehicle's brake before a sharp leg (None: none); ``brake_steps`` counts its steps.
+    ``progress`` shows a progress bar over the episodes."""
     from tqdm import tqdm
 
     from runtime.guard import ShieldGuard
@@ -56,30 +61,31 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
         guard = ShieldGuard(load_index(shield, pol.sha256), pol.discrete, motor_range=pol.motor_range or (-1.0, 1.0),
                             motor_table=pol.motor_table, repair=repair, continuous_repair=continuous_repair)
     env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
-                        motor_table=pol.motor_table)
+                        motor_table=pol.motor_table, leg_brake=leg_brake)
     out: Counter = Counter()
     paired: Counter = Counter()
     try:
-        obs, _ = env.reset(seed=seed)
+        obs, info = env.reset(seed=seed)
         label = f"evaluate {Path(policy).name} on {env.scenario.name}" + (" (shielded)" if guard else "")
         for _ in tqdm(range(episodes), desc=label, unit="episode", disable=not progress):
             if guard is not None:
                 snap = env.task.get_state()
-                free, _ = _episode(env, pol, None, obs, Counter())
+                free, _ = _episode(env, pol, None, obs, info["braking"], Counter())
                 paired[free] += 1
                 env.task.set_state(snap)
-            outcome, since = _episode(env, pol, guard, obs, out)
+            outcome, since = _episode(env, pol, guard, obs, info["braking"], out)
             out[outcome] += 1
             if guard is not None:
                 out["shield_caused_collisions"] += outcome == "collisions" != free
                 out["shield_prevented_collisions"] += free == "collisions" != outcome
                 if outcome == "collisions" and since is not None and since < INTERVENTION_WINDOW_STEPS:
                     out["collisions_after_intervention"] += 1
-            obs, _ = env.reset()  # after a success the boat keeps its pose and gets the next target
+            obs, info = env.reset()  # after a success the boat keeps its pose and gets the next target
     finally:
         env.close()
     result = {"episodes": episodes, "reached": out["reached"], "collisions": out["collisions"],
-              "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes, "steps": out["steps"]}
+              "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes, "steps": out["steps"],
+              "brake_steps": out["brake_steps"]}
     if guard is not None:
         result |= {"shield_repair": guard.repair if pol.discrete else guard.continuous_repair,
                    "interventions": guard.interventions, "decisions": guard.checks,
@@ -90,16 +96,22 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     return result
 
 
-def _episode(env, pol, guard, obs: np.ndarray, out: Counter) -> tuple[str, int | None]:
-    """Flies one episode from ``obs``, counting its control steps in ``out["steps"]`` (the
-    guard counts its checks and interventions): (outcome, control steps from the last
-    intervention to the end, or None)."""
+def _episode(env, pol, guard, obs: np.ndarray, braking: bool, out: Counter) -> tuple[str, int | None]:
+    """Flies one episode from ``obs``, counting its control steps in ``out["steps"]`` and those
+    of them the leg brake took in ``out["brake_steps"]`` (the guard counts its checks and
+    interventions): (outcome, control steps from the last intervention to the end, or None)."""
     pol.reset()  # the recurrent state starts afresh at every target
     since = None
+    idle = 0 if pol.discrete else np.zeros(2, np.float32)  # the env ignores a braking step's action
     while True:
-        action, replaced = _decide(pol, guard, obs)
+        if braking:
+            action, replaced = idle, False
+            out["brake_steps"] += 1
+        else:
+            action, replaced = _decide(pol, guard, obs)
         since = 0 if replaced else (None if since is None else since + 1)
         obs, _r, term, trunc, info = env.step(action)
+        braking = info["braking"]
         out["steps"] += 1
         if term or trunc:
             outcome = "reached" if info.get("is_success") else "collisions" if term else "timeouts"

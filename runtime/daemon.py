@@ -12,7 +12,11 @@ lock-step SITL, answered after the cycle's motor command):
 3. build the observation with the contract's own code (``sim_fmu.contract``) from the
    filtered pose, the target and the latest lidar scan; its uncertainty box from the
    filter's covariance;
-4. run the policy; let the shield replace a forbidden action;
+4. run the policy; let the shield replace a forbidden action. A new target more than
+   ``leg_brake_angle_deg`` off the bow is preceded by the leg brake
+   (:class:`~sim_fmu.contract.LegBrake`, as ArduPilot Rover stops before a pivot turn):
+   both motors astern until the filtered forward speed is down to
+   ``leg_brake_stop_speed_mps``, the policy idle meanwhile;
 5. send RC_CHANNELS_OVERRIDE (RC1 left, RC3 right paddle; PWM table in the config) and
    write the decision-log line.
 
@@ -42,7 +46,7 @@ from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
 from runtime.guard import CONTINUOUS_REPAIRS, REPAIRS, ShieldGuard
 from runtime.link import RuntimeLink, load_signing_key, mavlink
 from runtime.policy import Policy
-from sim_fmu.contract import N_RAYS, build_observation, power_to_pwm, target_geometry
+from sim_fmu.contract import BRAKE_POWERS, N_RAYS, LegBrake, build_observation, power_to_pwm, target_geometry
 from sim_fmu.geodesy import geodetic_to_ned
 
 MANUAL, HOLD = 0, 4
@@ -100,6 +104,13 @@ class RuntimeConfig:
     """How the shield replaces a continuous policy's forbidden command
     (``runtime.guard.CONTINUOUS_REPAIRS``): ``ahead`` the nearest obeying command moved ahead
     to the policy's forward power, ``nearest`` the nearest obeying command alone."""
+    leg_brake_angle_deg: float = 60.0
+    """Brake before a new target more than this far off the bow (degrees; 180 = never): both
+    motors astern until the forward speed is down to ``leg_brake_stop_speed_mps`` or
+    ``leg_brake_max_s`` has passed (:class:`sim_fmu.contract.LegBrake`; ArduPilot Rover's
+    ``WP_PIVOT_ANGLE`` has the same default)."""
+    leg_brake_stop_speed_mps: float = 0.3
+    leg_brake_max_s: float = 3.0
     check_pairing: bool = True
     """Read MAV_GCS_SYSID at start-up and refuse to drive when it is not ``sysid``."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -148,6 +159,14 @@ class RuntimeConfig:
                              f"{', '.join(CONTINUOUS_REPAIRS)}")
         if not self.pwm_min < self.pwm_trim < self.pwm_max:
             raise ValueError(f"PWM table {self.pwm_min} < {self.pwm_trim} < {self.pwm_max} must increase")
+        self.leg_brake()
+
+    def leg_brake(self) -> LegBrake:
+        """The leg brake these settings describe (ValueError naming the bad key)."""
+        try:
+            return LegBrake(self.leg_brake_angle_deg, self.leg_brake_stop_speed_mps, self.leg_brake_max_s)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"leg_brake_angle_deg / leg_brake_stop_speed_mps / leg_brake_max_s: {e}") from None
 
 
 def load_mission(path: str | Path) -> list[tuple[float, float]]:
@@ -182,6 +201,10 @@ class Stats:
     interventions: int = 0
     deadline_misses: int = 0
     targets_reached: int = 0
+    leg_brakes: int = 0
+    """New targets that the leg brake stopped for."""
+    brake_cycles: int = 0
+    """Cycles spent braking (no policy decision in them)."""
     failsafe_events: list = field(default_factory=list)
     latency_ms: list = field(default_factory=list)
     """Per control cycle: (total, filter, policy, shield, io) in ms."""
@@ -217,6 +240,7 @@ class Daemon:
         from shield.index import load_index
 
         self.cfg = cfg
+        self.leg_brake = cfg.leg_brake()
         self.policy = Policy(policy)
         meta = self.policy.observation_meta
         self.lidar_range = cfg.lidar_range_m or float(meta.get("lidar_range_m", 10.0))
@@ -240,6 +264,8 @@ class Daemon:
         self.mission_file = load_mission(mission) if mission is not None else None
         self.targets: list[tuple[int, float, float]] = []  # (seq, lat, lon)
         self.target_i = 0
+        self._leg: tuple[int, float, float] | None = None  # the target whose leg the brake has judged
+        self._brake_t0: float | None = None  # when the leg brake began, while it holds
         self.origin: tuple[float, float] | None = None
         self.lidar: np.ndarray | None = None
         self.t_gps = self.t_compass = self.t_lidar = self.t_heartbeat = -math.inf
@@ -462,6 +488,13 @@ class Daemon:
                                np.array([te]), out=(self._dist, self._bear))
         obs = build_observation(self.lidar[None, :N_RAYS], self.lidar_range, d, b, self.distance_max,
                                 out=self._obs)[0]
+        if self._brakes(t, (seq, lat, lon), float(b[0]), float(x[2])):
+            self._send_motors(np.asarray(BRAKE_POWERS))
+            self.stats.brake_cycles += 1
+            record.update(state="brake", target=seq, pos=[round(float(x[0]), 2), round(float(x[1]), 2)],
+                          speed=round(float(x[2]), 3), motors=list(BRAKE_POWERS))
+            self.decisions.write(record)
+            return record
         t2 = time.perf_counter()
         state = self.policy.state_vector() if self.guard is not None else None
         dec = self.policy.decide(obs)
@@ -492,6 +525,20 @@ class Daemon:
                       latency_ms=round(total, 3))
         self.decisions.write(record)
         return record
+
+    def _brakes(self, t: float, target: tuple[int, float, float], bearing_rad: float, speed_mps: float) -> bool:
+        """Whether this cycle brakes for the leg to ``target``: judged once per new target."""
+        if target != self._leg:
+            self._leg = target
+            self._brake_t0 = None
+            if self.leg_brake.wanted(bearing_rad) and speed_mps > self.leg_brake.stop_speed_mps:
+                self._brake_t0 = t
+                self.stats.leg_brakes += 1
+                self.log(f"leg brake for target {target[0]}: {math.degrees(bearing_rad):+.0f} deg off the bow "
+                         f"at {speed_mps:.1f} m/s")
+        if self._brake_t0 is not None and not self.leg_brake.holds(speed_mps, t - self._brake_t0):
+            self._brake_t0 = None
+        return self._brake_t0 is not None
 
     # ------------------------------------------------------------------- loop
     def _housekeeping(self, now: float, state: dict) -> None:

@@ -23,6 +23,7 @@ declares the range it commands in its ONNX metadata: [-1, 1] for this project's 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from enum import Enum, IntEnum
 
 import numpy as np
@@ -143,6 +144,54 @@ def check_motor_table(table) -> np.ndarray:
     if t.shape != DISCRETE_MOTOR_TABLE.shape or not np.isfinite(t).all() or np.abs(t).max() > 1.0:
         raise ValueError(f"motor table {t.tolist()} is not 7 (left, right) pairs of powers in [-1, 1]")
     return t
+
+
+BRAKE_POWERS = (-1.0, -1.0)
+"""(left, right) motor power of the leg brake: both motors full astern."""
+
+
+@dataclass(frozen=True)
+class LegBrake:
+    """Stop before a sharp leg: the vehicle's rule for a new target far off the bow.
+
+    When a new target lies more than ``angle_deg`` off the bow (``|bearing|``), both motors go
+    full astern until the forward speed over ground has fallen to ``stop_speed_mps`` or
+    ``max_s`` has passed, and only then does the policy steer. The policy's turns keep the
+    speed they start with (its pivot sails a 2.8 m radius at 1 m/s, entered from 3 m/s it
+    sweeps much wider), and after a reached target the next one often lies behind the boat.
+    ArduPilot Rover handles the same case with its pivot turn (``WP_PIVOT_ANGLE``, 60 degrees by
+    default): a skid-steered vehicle stops at a corner sharper than that angle before it
+    turns. The simulator (:class:`sim_fmu.nav.NavTask`), the evaluation and the onboard daemon
+    all apply this one rule; while it brakes no policy decision is taken, so the shield has
+    nothing to check."""
+
+    angle_deg: float = 60.0
+    """Brake for a new target more than this far off the bow (degrees, 0-180; 180 = never)."""
+    stop_speed_mps: float = 0.3
+    """Release the brake once the forward speed over ground is this low (m/s)."""
+    max_s: float = 3.0
+    """Release the brake after this long whatever the speed (a current may hold the boat's
+    speed over ground above ``stop_speed_mps``)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.angle_deg) and 0.0 <= self.angle_deg <= 180.0):
+            raise ValueError(f"leg brake angle_deg={self.angle_deg!r} must be in 0..180 degrees (180 turns it off)")
+        if not (math.isfinite(self.stop_speed_mps) and self.stop_speed_mps >= 0.0):
+            raise ValueError(f"leg brake stop_speed_mps={self.stop_speed_mps!r} must be a speed >= 0 m/s")
+        if not (math.isfinite(self.max_s) and self.max_s >= 0.0):
+            raise ValueError(f"leg brake max_s={self.max_s!r} must be a duration >= 0 s")
+
+    def wanted(self, bearing_rad: float | np.ndarray) -> bool | np.ndarray:
+        """Whether a new target at this bearing from the bow asks for the brake."""
+        return np.abs(bearing_rad) > math.radians(self.angle_deg)
+
+    def holds(self, surge_mps: float | np.ndarray, elapsed_s: float | np.ndarray) -> bool | np.ndarray:
+        """Whether a brake applied for ``elapsed_s`` so far still holds at forward speed ``surge_mps``."""
+        return (np.asarray(surge_mps) > self.stop_speed_mps) & (np.asarray(elapsed_s) < self.max_s)
+
+
+LEG_BRAKE = LegBrake()
+"""The leg brake the vehicle flies with: the defaults above."""
 
 
 PWM_MIN, PWM_TRIM, PWM_MAX = 1100, 1500, 1900

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sim_fmu.contract import N_OBS, OBS_HIGH, OBS_LOW, ActionMode
+from sim_fmu.contract import N_OBS, OBS_HIGH, OBS_LOW, ActionMode, LegBrake
 from sim_fmu.nav import CONTROL_PERIOD_S, NavTask
 from sim_fmu.scenario import Scenario, load_scenario
 
@@ -33,7 +33,9 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
     contract's ``DISCRETE_MOTOR_TABLE``; a policy built for another table carries it).
     Reward: ``scale * (d(t-1) - d(t))`` plus +1 on reaching the target and -1 on a
     collision; both end the episode (``terminated``), the time limit truncates it.
-    ``info`` carries ``is_success``, ``collision`` and ``distance_m``.
+    ``info`` carries ``is_success``, ``collision`` and ``distance_m``, and ``braking``: whether
+    the next step brakes for a sharp leg (``leg_brake``, :class:`~sim_fmu.contract.LegBrake`;
+    off by default), ignoring its action.
 
     After a success the next ``reset()`` keeps the boat where it is and draws a new
     target (the paper's protocol), unless the scenario turns that off or a seed is given.
@@ -43,7 +45,8 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
 
     def __init__(self, scenario: str | Path | Scenario = "training",
                  action_mode: ActionMode | str = ActionMode.DISCRETE, render_mode: str | None = None,
-                 fmu_path: str | Path | None = None, motor_table: np.ndarray | None = None):
+                 fmu_path: str | Path | None = None, motor_table: np.ndarray | None = None,
+                 leg_brake: LegBrake | None = None):
         self.scenario = load_scenario(scenario)
         self.action_mode = ActionMode(action_mode)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -51,7 +54,7 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
         self.render_mode = render_mode
         self.observation_space = observation_space()
         self.action_space = action_space(self.action_mode)
-        self._task = NavTask(self.scenario, 1, self.action_mode, fmu_path, motor_table)
+        self._task = NavTask(self.scenario, 1, self.action_mode, fmu_path, motor_table, leg_brake)
         self._trail: list[tuple[float, float]] = []
         self._needs_restart = True
 
@@ -69,13 +72,14 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
         else:
             self._task.refresh_observation()
         self._trail = [self.position_m]
-        return self._task.obs[0].copy(), {"distance_m": float(self._task.prev_distance[0])}
+        return self._task.obs[0].copy(), {"distance_m": float(self._task.prev_distance[0]),
+                                          "braking": bool(self._task.braking()[0])}
 
     def step(self, action: np.int64 | np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         r = self._task.step(np.asarray(action).reshape(1, -1 if self.action_mode is ActionMode.CONTINUOUS else 1))
         self._trail.append(self.position_m)
         info = {"is_success": bool(r.is_success[0]), "collision": bool(r.collision[0]),
-                "distance_m": float(r.distance_m[0])}
+                "distance_m": float(r.distance_m[0]), "braking": bool(self._task.braking()[0])}
         return r.obs[0].copy(), float(r.reward[0]), bool(r.terminated[0]), bool(r.truncated[0]), info
 
     @property

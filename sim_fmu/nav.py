@@ -14,10 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from sim_fmu.contract import (
+    BRAKE_POWERS,
     DISCRETE_MOTOR_TABLE,
     N_OBS,
     N_RAYS,
     ActionMode,
+    LegBrake,
     build_observation,
     check_motor_table,
     motor_powers,
@@ -45,11 +47,18 @@ class StepResult:
 
 
 class NavTask:
-    """The mapless navigation task of the paper on ``n_boats`` independent boats."""
+    """The mapless navigation task of the paper on ``n_boats`` independent boats.
+
+    With ``leg_brake`` a boat that keeps its pose for a new target lying far off its bow
+    brakes before the policy steers (:class:`~sim_fmu.contract.LegBrake`): the steps in which
+    :meth:`braking` is true command :data:`~sim_fmu.contract.BRAKE_POWERS` whatever action
+    is passed, and score as any other step."""
 
     def __init__(self, scenario: Scenario, n_boats: int, action_mode: ActionMode,
-                 fmu_path: str | Path | None = None, motor_table: np.ndarray | None = None):
+                 fmu_path: str | Path | None = None, motor_table: np.ndarray | None = None,
+                 leg_brake: LegBrake | None = None):
         self.scenario = scenario
+        self.leg_brake = leg_brake
         self.n = n_boats
         self.action_mode = action_mode
         self.motor_table = DISCRETE_MOTOR_TABLE if motor_table is None else check_motor_table(motor_table)
@@ -64,6 +73,7 @@ class NavTask:
         self._lidar = self.fmu.outputs[:, o["lidar[0]"]:o["lidar[0]"] + N_RAYS]
         self._north, self._east = self.fmu.outputs[:, o["north"]], self.fmu.outputs[:, o["east"]]
         self._heading, self._clearance = self.fmu.outputs[:, o["heading"]], self.fmu.outputs[:, o["clearance"]]
+        self._surge = self.fmu.outputs[:, o["surgeSpeed"]]
         self.targets = np.zeros((n_boats, 2))
         self._target_n, self._target_e = self.targets[:, 0], self.targets[:, 1]
         self._dist, self._bear = np.zeros(n_boats), np.zeros(n_boats)
@@ -78,6 +88,8 @@ class NavTask:
         self._start_index = np.zeros(n_boats, np.int64)
         self._target_index = np.zeros(n_boats, np.int64)
         self.last_success = np.zeros(n_boats, bool)
+        self.brake_steps = np.full(n_boats, -1, np.int64)
+        """Steps each boat has braked for its current target; -1 = not braking."""
         self.layouts = np.full((n_boats, 2), -1, np.int64)
         """Each boat's (circleMask, boxMask) since its last reset (all -1 on a fixed layout)."""
         self._rasters: dict[tuple[int, int], np.ndarray] = {}
@@ -94,7 +106,7 @@ class NavTask:
     # ------------------------------------------------------------- checkpoints
     _STATE_ARRAYS = ("targets", "_dist", "_bear", "_reward", "_collided", "_reached", "_terminated", "_truncated",
                      "_outcome", "obs", "prev_distance", "episode_steps", "_start_index", "_target_index",
-                     "last_success", "layouts")
+                     "last_success", "layouts", "brake_steps")
 
     def get_state(self) -> dict:
         """Everything needed to continue exactly: the FMU's serialised state, the motor
@@ -115,6 +127,9 @@ class NavTask:
         for k in self._STATE_ARRAYS:
             if k == "layouts" and k not in state:  # checkpoints before random layouts: the whole pool
                 self.layouts[:] = -1
+                continue
+            if k == "brake_steps" and k not in state:  # checkpoints before the leg brake
+                self.brake_steps[:] = -1
                 continue
             dst, src = getattr(self, k), np.asarray(state[k])
             if src.shape != dst.shape:
@@ -171,7 +186,8 @@ class NavTask:
             if fresh:
                 self._start_index[k] = 0
                 self._target_index[k] = 0
-            if keep and self.last_success[k] and not fresh:
+            kept = keep and self.last_success[k] and not fresh
+            if kept:
                 pos = (float(self._north[k]), float(self._east[k]))
             else:
                 self.layouts[k] = self.scenario.draw_layout(rng)
@@ -180,10 +196,21 @@ class NavTask:
                                              int(self.layouts[k, 0]), int(self.layouts[k, 1])))
                 pos = (n, e)
             self._new_target(k, rng, pos)
+            self.brake_steps[k] = -1
+            if kept and self.leg_brake is not None:  # a boat set afresh starts at rest
+                _, b = target_geometry(self._north[k], self._east[k], self._heading[k], *self.targets[k])
+                if self.leg_brake.wanted(float(b)):
+                    self.brake_steps[k] = 0
             self.episode_steps[k] = 0
             self.last_success[k] = False
         self.fmu.request_resets(requests)
         return bool(requests)
+
+    def braking(self) -> np.ndarray:
+        """Per boat, whether the next :meth:`step` brakes instead of taking its action."""
+        if self.leg_brake is None:
+            return np.zeros(self.n, bool)
+        return (self.brake_steps >= 0) & self.leg_brake.holds(self._surge, self.brake_steps * CONTROL_PERIOD_S)
 
     def settle(self) -> None:
         """Applies pending FMU resets with one step in which no boat moves."""
@@ -208,6 +235,11 @@ class NavTask:
         are the task's buffers, overwritten by the next step.
         """
         powers = motor_powers(action, self.action_mode, self.motor_table)
+        if self.leg_brake is not None and (self.brake_steps >= 0).any():
+            brake = self.braking()
+            powers[brake] = BRAKE_POWERS
+            self.brake_steps[brake] += 1
+            self.brake_steps[~brake] = -1
         if resetting is None:
             self.fmu.inputs[:] = powers
         else:

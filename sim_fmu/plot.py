@@ -132,7 +132,7 @@ def plot_layouts(path: str | Path, scenario: Scenario, layouts: Sequence[tuple[i
 
 
 SHIELD_COLOURS = {"policy": "#2a9d8f", "shield in force": "#e9c46a", "shield replaced": "#d62828",
-                  "failsafe": "#6c757d"}
+                  "leg brake": "#7b2cbf", "failsafe": "#6c757d"}
 """Path colours of :func:`plot_shielded_path` by cycle state."""
 
 
@@ -154,4 +154,4 @@ def plot_shielded_path(path: str | Path, scenario: Scenario, points: np.ndarray,
     for i, ((n, e), hit) in enumerate(zip(targets, reached, strict=True)):
         ax.plot([e], [n], "*", ms=12, color="#d62828" if hit else "white", mec="#d62828")
         ax.annotate(str(i + 1), (e, n), textcoords="offset points", xytext=(6, 4), fontsize=8, color="#7a0e12")
-    return _finish(fig, ax, path, title, SHIELD_COLOURS, ncol=4)
+    return _finish(fig, ax, path, title, SHIELD_COLOURS, ncol=5)

@@ -42,7 +42,9 @@ def test_a_guard_that_never_intervenes_changes_nothing(monkeypatch):
     shielded = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0, shield=POLICIES / "discrete.shield")
     counts = {k: free[k] for k in ("reached", "collisions", "timeouts")}
     assert {k: shielded[k] for k in counts} == counts == shielded["unshielded_paired"]
-    assert shielded["steps"] == shielded["decisions"] == free["steps"]  # the same trajectories, step for step
+    assert shielded["steps"] == free["steps"]  # the same trajectories, step for step
+    assert shielded["brake_steps"] == free["brake_steps"] > 0  # the leg brake stopped the boat, and took no decision
+    assert shielded["decisions"] == shielded["steps"] - shielded["brake_steps"]
     assert shielded["interventions"] == shielded["shield_caused_collisions"] == 0
     assert shielded["shield_prevented_collisions"] == 0
 
@@ -69,6 +71,18 @@ def test_the_repair_rule_is_chosen_and_recorded():
     assert evaluate_policy(**c, continuous_repair="nearest")["shield_repair"] == "nearest"
     with pytest.raises(ValueError, match="continuous shield repair 'closest' is not one of ahead, nearest"):
         evaluate_policy(**c, continuous_repair="closest")
+
+
+def test_the_leg_brake_flies_by_default_and_can_be_left_out(capsys):
+    """Seed 0's first six targets: most lie far off the bow of a boat under way, so the
+    default evaluation brakes; without the brake the same episodes take no braking step."""
+    braked = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0)
+    plain = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0, leg_brake=None)
+    assert braked["brake_steps"] > 0 and plain["brake_steps"] == 0
+    assert main(["evaluate", "--policy", str(POLICIES / "discrete.onnx"), "--episodes", "6", "--no-leg-brake"]) == 0
+    assert ", 0 leg-brake steps" in capsys.readouterr().out
+    assert main(["evaluate", "--policy", str(POLICIES / "discrete.onnx"), "--episodes", "6"]) == 0
+    assert f", {braked['brake_steps']} leg-brake steps" in capsys.readouterr().out
 
 
 def test_an_index_of_another_model_is_refused():

@@ -35,6 +35,37 @@ def test_daemon_sails_the_mission_among_obstacles_and_waves(pair, discrete):
     assert np.hypot(est[0] + hn - n_true, est[1] + he - e_true) < 1.5
 
 
+@pytest.mark.parametrize("angle", [60.0, 180.0], ids=["brake", "no-brake"])
+def test_leg_brake_stops_the_boat_before_a_target_behind_it(pair, tmp_path, angle):
+    from dataclasses import replace
+
+    from runtime.daemon import RuntimeConfig
+    from sim_fmu.scenario import load_scenario
+
+    from .conftest import HARBOUR, mission_file
+
+    # The harbour without its obstacles; from the start pose (-22, -22) facing North-East a
+    # target 17 m ahead, then one behind.
+    basin = replace(load_scenario(HARBOUR), circles=(), boxes=())
+    mission = mission_file(tmp_path / "out_and_back.json", basin, [(-10.0, -10.0), (-22.0, -22.0)])
+    p = pair(scenario=basin, daemon_kw={"mission": mission}, cfg_kw={"leg_brake_angle_deg": angle})
+    s = p.run(duration_s=60, exit_when_done=True)
+    assert s["targets_reached"] == 2 and p.sitl.vehicle.collisions == 0, s
+    rows = _decisions(p)
+    brake = [i for i, r in enumerate(rows) if r["state"] == "brake"]
+    if angle == 180.0:
+        assert not brake and s["leg_brakes"] == 0
+        return
+    assert s["leg_brakes"] == 1 and s["brake_cycles"] == len(brake)
+    assert brake == list(range(brake[0], brake[-1] + 1))  # one stretch, right after the first target
+    assert rows[brake[0]]["target"] == 1 and rows[brake[0] - 1].get("reached", rows[brake[0] - 1].get("target")) == 0
+    assert 3 <= len(brake) <= RuntimeConfig().leg_brake_max_s / 0.1
+    assert all(rows[i]["motors"] == [-1.0, -1.0] for i in brake)
+    first, last = rows[brake[0]]["speed"], rows[brake[-1]]["speed"]
+    assert first > 1.5 and last < first - 1.0  # it was under way, and slowed
+    assert rows[brake[-1] + 1]["state"] == "control"
+
+
 def test_refuses_to_drive_when_mav_gcs_sysid_names_another_system(pair):
     p = pair(sitl_kw={"params": {"MAV_GCS_SYSID": 255}})
     s = p.run(duration_s=6)

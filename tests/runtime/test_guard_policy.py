@@ -244,7 +244,9 @@ def test_config_and_mission_errors_name_the_problem(tmp_path):
                           ("gps_max_age_s = -1\n", "gps_max_age_s"),
                           ('shield_repair = "closest"\n', "shield_repair='closest' must be one of nearest, best-q"),
                           ('shield_repair_continuous = "closest"\n',
-                           "shield_repair_continuous='closest' must be one of ahead, nearest")]:
+                           "shield_repair_continuous='closest' must be one of ahead, nearest"),
+                          ("leg_brake_angle_deg = 200\n", r"leg_brake_angle_deg.*angle_deg=200 must be in 0\.\.180"),
+                          ('leg_brake_max_s = "long"\n', "leg_brake_max_s")]:
         c.write_text(text)
         with pytest.raises(ValueError, match=message):
             RuntimeConfig.load(c)

@@ -68,7 +68,8 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     assert prov["test_scenario_targets_unshielded_env"]["reached"] == test["reached"]
     shielded = evaluate_policy(dest / "discrete.onnx", "test", 4, 0, shield=dest / "discrete.shield")
     shielded.pop("steps")
-    assert prov["test_scenario_targets_shielded_env"] == {**shielded, "how": ANY}
+    brake = {"angle_deg": 60.0, "stop_speed_mps": 0.3, "max_s": 3.0}  # the vehicle's leg brake, as it flew
+    assert prov["test_scenario_targets_shielded_env"] == {**shielded, "leg_brake": brake, "how": ANY}
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]  # no staging left behind
     chosen_run = Path(prov["command"].split("--out ")[1])
     other = next(r for r in candidates if r != chosen_run)
