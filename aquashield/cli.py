@@ -89,7 +89,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                       population=PopulationConfig(every=args.population_every, workers=args.workers),
                       teacher=Path(args.teacher) if args.teacher else None,
                       distill=DistillConfig(student=args.student or "continuous"),
-                      collision_margin_m=args.collision_margin)
+                      collision_margin_m=args.collision_margin, leg_brake=args.leg_brake)
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     if cfg.resume:
@@ -366,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--collision-margin", type=_collision_margin, metavar="M",
                    help="in training, count a collision once the hull comes within M metres of an obstacle, on "
                         "the training scenario and the population's tour (default: the scenarios' own, 0)")
+    t.add_argument("--leg-brake", action="store_true",
+                   help="fly the training episodes with the vehicle's brake before a target more than 60 degrees "
+                        "off the bow, as the daemon does (--algo distill only)")
     t.add_argument("--checkpoint-every", type=_positive_int, default=100, help="episodes between checkpoints "
                    "(default: 100)")
     t.add_argument("--best-k", type=_positive_int, default=5, help="best policies kept (default: 5)")

@@ -23,7 +23,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from sim_fmu.contract import ActionMode
+from sim_fmu.contract import ActionMode, LegBrake
 from sim_fmu.env import action_space, observation_space
 from sim_fmu.nav import CONTROL_PERIOD_S, NavTask
 from sim_fmu.scenario import Scenario, load_scenario
@@ -34,7 +34,10 @@ class AquaticNavVectorEnv(VectorEnv):
                                           "render_fps": round(1.0 / CONTROL_PERIOD_S)}
 
     def __init__(self, num_envs: int, scenario: str | Path | Scenario = "training",
-                 action_mode: ActionMode | str = ActionMode.DISCRETE, fmu_path: str | Path | None = None):
+                 action_mode: ActionMode | str = ActionMode.DISCRETE, fmu_path: str | Path | None = None,
+                 leg_brake: LegBrake | None = None):
+        """``leg_brake``: the vehicle's stop before a sharp leg (:class:`~sim_fmu.contract.LegBrake`;
+        None, the default: none); the actions of the boats that brake in a step are ignored."""
         if num_envs < 1:
             raise ValueError(f"num_envs={num_envs} must be at least 1")
         self.num_envs = num_envs
@@ -44,7 +47,7 @@ class AquaticNavVectorEnv(VectorEnv):
         self.single_action_space = action_space(self.action_mode)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self._task = NavTask(self.scenario, num_envs, self.action_mode, fmu_path)
+        self._task = NavTask(self.scenario, num_envs, self.action_mode, fmu_path, leg_brake=leg_brake)
         self._rngs = [seeding.np_random()[0] for _ in range(num_envs)]
         self._autoreset = np.zeros(num_envs, bool)
         self._all = np.ones(num_envs, bool)

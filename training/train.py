@@ -38,7 +38,7 @@ import torch
 
 from aquashield.backend import LOCAL, Backend
 from aquashield.files import write_atomic
-from sim_fmu.contract import ActionMode
+from sim_fmu.contract import LEG_BRAKE, ActionMode
 from sim_fmu.scenario import Scenario, check_collision_margin, load_scenario, with_collision_margin
 from sim_fmu.vector_env import AquaticNavVectorEnv
 from training.distill import Distill, DistillConfig
@@ -120,6 +120,11 @@ class TrainConfig:
     """Train with a collision counted once the hull's clearance falls to this many metres,
     on the training scenario and on the population's evaluation tour alike
     (``episode.collision_margin_m``); None: each scenario's own (0 in the shipped ones)."""
+    leg_brake: bool = False
+    """Fly the training episodes with the vehicle's leg brake (``sim_fmu.contract.LEG_BRAKE``),
+    as the daemon flies the policy: a distilled student then visits the states the brake
+    leaves the boat in. For ``distill`` only: an RL learner would credit its action with the
+    steps in which the brake ignored it."""
 
     @property
     def discrete(self) -> bool:
@@ -142,6 +147,9 @@ class TrainConfig:
         if self.teacher is not None and self.algo.value_based:
             raise ValueError(f"--teacher applies to the policy-gradient learners (ppo, gppo, peppo) and distill, "
                              f"not to {self.algo.value}; drop it or train one of those")
+        if self.leg_brake and self.algo is not Algo.DISTILL:
+            raise ValueError(f"--leg-brake applies to --algo distill, not {self.algo.value}: in a braking step "
+                             "the action is ignored, and an RL learner would credit it with the brake's outcome")
         if self.algo is Algo.DISTILL and self.teacher is None:
             raise ValueError("--algo distill needs --teacher: the discrete policy ONNX to distil "
                              "(policies/discrete.onnx, or a per run's policy.onnx)")
@@ -235,7 +243,8 @@ class Trainer:
                              "another --out")
         out.mkdir(parents=True, exist_ok=True)
         (out / "best").mkdir(exist_ok=True)
-        env = AquaticNavVectorEnv(cfg.num_envs, self._scenario(cfg.scenario), self.mode)
+        env = AquaticNavVectorEnv(cfg.num_envs, self._scenario(cfg.scenario), self.mode,
+                                  leg_brake=LEG_BRAKE if cfg.leg_brake else None)
         evaluator = None
         try:
             obs, _ = env.reset(seed=cfg.seed)
@@ -460,6 +469,7 @@ class Trainer:
             write_atomic(out / "policy.onnx", (out / "final.onnx").read_bytes())
         summary = {"algo": cfg.algo.value, "arch": cfg.arch.value, "action": self.mode.value, "seed": cfg.seed,
                    "scenario": cfg.scenario, "collision_margin_m": cfg.collision_margin_m,
+                   "leg_brake": asdict(LEG_BRAKE) if cfg.leg_brake else None,
                    "episodes": p.episodes,
                    "steps": p.steps, "final_success_rate": p.success_rate, "episodes_to_95": p.episode_to_95,
                    "wall_to_95_s": p.wall_to_95_s, "wall_s": p.wall_s,
@@ -512,7 +522,7 @@ the command line does not set), except the fields named, which the command line 
 
 LEGACY_ON_RESUME = {"distill": {"obey_properties": False, "student": "continuous"}}
 """Settings added since a checkpoint was written, with the value its run had without them."""
-LEGACY_TOP_ON_RESUME = {"collision_margin_m": None}
+LEGACY_TOP_ON_RESUME = {"collision_margin_m": None, "leg_brake": False}
 """The same for the settings outside the groups."""
 
 

@@ -319,3 +319,29 @@ def test_a_real_checkpoint_from_before_the_new_settings_resumes(tmp_path):
     assert train(cfg)["episodes"] == 16
     with pytest.raises(TrainError, match="other settings"):  # a real change is still refused
         train(replace(cfg, episodes=24, distill=replace(cfg.distill, lr=0.5)))
+
+
+def test_the_leg_brake_flies_in_distillation_alone(tmp_path, capsys):
+    """With --leg-brake the student's episodes brake before sharp legs as the daemon does, the
+    run records it and resumes with it; an RL learner refuses it."""
+    from aquashield.cli import main
+
+    common = ["--episodes", "12", "--num-envs", "2", "--no-verify"]
+    out = tmp_path / "brake"
+    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--leg-brake", "--out",
+                 str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["leg_brake"] == {"angle_deg": 60.0, "stop_speed_mps": 0.3, "max_s": 3.0}
+    plain = tmp_path / "plain"
+    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--out", str(plain)]) == 0
+    assert json.loads((plain / "summary.json").read_text())["leg_brake"] is None
+    # the brake changed the flights: the same seed, other episodes
+    assert _rows(out / "metrics.csv") != _rows(plain / "metrics.csv")
+    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--out", str(plain),
+                 "--resume", "--episodes", "14", "--leg-brake"]) == 2  # a run resumes as it started
+    assert "leg_brake" in capsys.readouterr().err
+    assert main(["train", "--algo", "per", "--arch", "mlp", *common, "--leg-brake", "--out",
+                 str(tmp_path / "per")]) == 2
+    assert "--leg-brake applies to --algo distill" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--leg-brake applies to --algo distill, not ppo"):
+        TrainConfig(Algo.PPO, tmp_path, leg_brake=True).validate()
