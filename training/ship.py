@@ -96,6 +96,7 @@ def train_command(run: Path, summary: dict) -> str:
                else "")
             + (f" --teacher {summary['teacher']['file']}" if summary.get("teacher") else "")
             + (f" --student {summary['action']}" if summary["algo"] == "distill" and "action" in summary else "")
+            + (" --leg-brake" if summary.get("leg_brake") else "")
             + f" --out {run}")
 
 

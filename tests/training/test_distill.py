@@ -332,6 +332,7 @@ def test_the_leg_brake_flies_in_distillation_alone(tmp_path, capsys):
                  str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["leg_brake"] == {"angle_deg": 60.0, "stop_speed_mps": 0.3, "max_s": 3.0}
+    assert train_command(out, summary).endswith(f" --leg-brake --out {out}")  # the provenance's command
     plain = tmp_path / "plain"
     assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--out", str(plain)]) == 0
     assert json.loads((plain / "summary.json").read_text())["leg_brake"] is None
