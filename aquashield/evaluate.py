@@ -14,6 +14,7 @@ its steps take no policy decision.
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -45,7 +46,8 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     outcomes from the same starts. ``repair`` is the guard's rule for a discrete policy's
     forbidden action (:data:`runtime.guard.REPAIRS`), ``continuous_repair`` for a continuous
     policy's forbidden command (:data:`runtime.guard.CONTINUOUS_REPAIRS`). ``leg_brake`` is the
-    vehicle's brake before a sharp leg (None: none); ``brake_steps`` counts its steps.
+    vehicle's brake before a sharp leg (None: none), recorded as ``leg_brake`` (its settings,
+    or None); ``brake_steps`` counts its steps.
     ``progress`` shows a progress bar over the episodes."""
     from tqdm import tqdm
 
@@ -85,7 +87,7 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
         env.close()
     result = {"episodes": episodes, "reached": out["reached"], "collisions": out["collisions"],
               "timeouts": out["timeouts"], "success_rate": out["reached"] / episodes, "steps": out["steps"],
-              "brake_steps": out["brake_steps"]}
+              "brake_steps": out["brake_steps"], "leg_brake": None if leg_brake is None else asdict(leg_brake)}
     if guard is not None:
         result |= {"shield_repair": guard.repair if pol.discrete else guard.continuous_repair,
                    "interventions": guard.interventions, "decisions": guard.checks,

@@ -250,19 +250,16 @@ def _ship_command(cfg: ShipConfig) -> str:
 
 
 def _test_records(cfg: ShipConfig, test: dict, shielded: dict) -> dict:
-    from dataclasses import asdict
-
-    from sim_fmu.contract import LEG_BRAKE
-
-    brake = {"leg_brake": asdict(LEG_BRAKE)}  # the vehicle's stop before a sharp leg, as the daemon flies
+    """The provenance's test records: the evaluations' figures (the leg brake they flew among
+    them) and how they were taken."""
     return {
         "test_scenario_targets_unshielded_env": {
-            **{k: v for k, v in test.items() if k != "steps"}, **brake,
+            **{k: v for k, v in test.items() if k != "steps"},
             "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}): "
                     "AquaticNavEnv, the ONNX policy through runtime.policy.Policy, the vehicle's leg brake as "
                     "leg_brake")},
         "test_scenario_targets_shielded_env": {
-            **{k: v for k, v in shielded.items() if k != "steps"}, **brake,
+            **{k: v for k, v in shielded.items() if k != "steps"},
             "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}, "
                     "shield=index): every decision through runtime.guard.ShieldGuard, the leg brake as leg_brake; "
                     "each episode also flown unshielded from the same snapshot (unshielded_paired, "

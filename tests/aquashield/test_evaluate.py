@@ -79,6 +79,8 @@ def test_the_leg_brake_flies_by_default_and_can_be_left_out(capsys):
     braked = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0)
     plain = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0, leg_brake=None)
     assert braked["brake_steps"] > 0 and plain["brake_steps"] == 0
+    assert braked["leg_brake"] == {"angle_deg": 60.0, "stop_speed_mps": 0.3, "max_s": 3.0}  # recorded as flown
+    assert plain["leg_brake"] is None
     assert main(["evaluate", "--policy", str(POLICIES / "discrete.onnx"), "--episodes", "6", "--no-leg-brake"]) == 0
     assert ", 0 leg-brake steps" in capsys.readouterr().out
     assert main(["evaluate", "--policy", str(POLICIES / "discrete.onnx"), "--episodes", "6"]) == 0
