@@ -136,6 +136,20 @@ def _cmd_ship(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reshield(args: argparse.Namespace) -> int:
+    from training.ship import ReshieldConfig, reshield
+
+    cfg = ReshieldConfig(args.name, args.why, Path(args.dest), args.test_episodes, args.seed, args.verify_timeout,
+                         args.workers, args.scenario)
+    prov = reshield(cfg)
+    s = prov["test_scenario_targets_shielded_env"]
+    print(f"{cfg.dest / cfg.name}.shield rebuilt for {prov['reshielded']['properties']}: "
+          f"{s['reached']}/{s['episodes']} test-scenario targets shielded ({s['collisions']} collisions, "
+          f"{s['interventions']} interventions; collisions it caused {s['shield_caused_collisions']}, prevented "
+          f"{s['shield_prevented_collisions']})")
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from aquashield.evaluate import evaluate_policy
     from sim_fmu.contract import LEG_BRAKE
@@ -412,6 +426,25 @@ def build_parser() -> argparse.ArgumentParser:
                     help="seconds per property when the chosen model still needs its shield index (default: 30)")
     sh.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")
     sh.set_defaults(func=_cmd_ship)
+
+    rs = sub.add_parser("reshield", help="verify a shipped policy again against the current properties and rebuild "
+                                         "its shield index",
+                        description="The installed model is verified against its family's property file as it is "
+                                    "now, flies the unseen test scenario again unshielded and behind the new index, "
+                                    "and its index, report and provenance are replaced (the records they replace "
+                                    "are kept in the provenance under reshielded.before). The model is unchanged.")
+    rs.add_argument("--name", required=True, choices=NAMES, help="which shipped policy")
+    rs.add_argument("--why", required=True, help="why the index is rebuilt, for the provenance")
+    rs.add_argument("--dest", default="policies", help="policy folder (default: policies)")
+    rs.add_argument("--test-episodes", type=_positive_int, default=300,
+                    help="test-scenario episodes, flown unshielded and shielded (default: 300)")
+    rs.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the test flights (default: 0)")
+    rs.add_argument("--verify-timeout", type=float, default=30.0, help="seconds per property (default: 30)")
+    rs.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")
+    rs.add_argument("--scenario", default="training",
+                    help="the scenario whose episode length bounds a recurrent policy's state: the one it trained on "
+                         "(default: training)")
+    rs.set_defaults(func=_cmd_reshield)
 
     ev = sub.add_parser("evaluate", help="targets reached by an ONNX policy on a scenario, unshielded and shielded",
                         description="The policy flies the scenario's environment through the runtime's Policy, as "

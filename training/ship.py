@@ -317,3 +317,69 @@ def _install(stage: Path, model: Path, index: Path, report: Path, dest: Path, na
     os.replace(stage / f"{name}_report", installed)
     for suffix in (".onnx", ".shield", ".provenance.json"):
         os.replace(stage / f"{name}{suffix}", dest / f"{name}{suffix}")
+
+
+@dataclass(frozen=True)
+class ReshieldConfig:
+    name: str
+    """``discrete`` or ``continuous``: the installed policy to verify again."""
+    why: str
+    """Why the index is rebuilt (the properties changed, say), for the provenance."""
+    dest: Path = Path("policies")
+    test_episodes: int = 300
+    seed: int = 0
+    verify_timeout_s: float = 30.0
+    workers: int = 2
+    scenario: str = "training"
+    """The scenario whose episode length bounds a recurrent policy's state (the one it trained on)."""
+
+
+def reshield(cfg: ReshieldConfig, log=print) -> dict:
+    """Verifies an installed policy again against the current property file of its family
+    (:func:`training.train.property_file`), flies the test scenario again with the new index,
+    and installs the index, report and provenance; the model is unchanged. The provenance
+    keeps the verification and test records it replaces under ``reshielded.before``, with the
+    reason, the commit that replaced them and the property file's hash. Returns the provenance."""
+    from training.train import git_commit, property_file, verify_policy
+
+    if cfg.name not in NAMES:
+        raise ShipError(f"policy name {cfg.name!r} is not one of {', '.join(NAMES)}")
+    if not cfg.why.strip():
+        raise ShipError("say why the index is rebuilt (--why), for the provenance")
+    if cfg.verify_timeout_s <= 0:
+        raise ShipError(f"verify timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
+    model, prov_path = cfg.dest / f"{cfg.name}.onnx", cfg.dest / f"{cfg.name}.provenance.json"
+    for f in (model, prov_path):
+        if not f.is_file():
+            raise ShipError(f"{f}: no such file; reshield rebuilds the index of a policy that `aquashield ship` "
+                            "installed (its model and provenance)")
+    try:
+        prov = json.loads(prov_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ShipError(f"{prov_path}: not a provenance file ({e}); restore it from version control") from e
+    sha = hashlib.sha256(model.read_bytes()).hexdigest()
+    if prov.get("onnx_sha256") != sha:
+        raise ShipError(f"{prov_path} records model {prov.get('onnx_sha256')}, {model} is {sha}: the provenance is "
+                        "not this model's; ship the model again instead")
+    spec = property_file(cfg.name == "discrete")
+    stage = Path(tempfile.mkdtemp(prefix=f".{cfg.name}.", dir=cfg.dest))
+    try:
+        index, report = stage / "verified.shield", stage / "verified_report"
+        log(f"verifying {model} against {spec}")
+        verification = verify_policy(model, cfg.name == "discrete", cfg.scenario, cfg.verify_timeout_s, cfg.workers,
+                                     index, report)
+        ship_cfg = ShipConfig([], cfg.name, cfg.dest, test_episodes=cfg.test_episodes, seed=cfg.seed)
+        test, shielded = _test_both(ship_cfg, model, index, log)
+        records = _test_records(ship_cfg, test, shielded)
+        before = {k: prov[k] for k in ("verification", "verified_by", *records) if k in prov}
+        prov |= records
+        prov["verification"] = verification
+        prov["verified_by"] = (f"aquashield reshield: training.train.verify_policy, {cfg.verify_timeout_s:g} s per "
+                               f"property, the state bounded over the {cfg.scenario!r} scenario's episode")
+        prov["reshielded"] = {"why": cfg.why, "commit": git_commit(), "properties": spec.name,
+                              "properties_sha256": hashlib.sha256(spec.read_bytes()).hexdigest(), "before": before}
+        _install(stage, model, index, report, cfg.dest, cfg.name, prov)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return prov
+

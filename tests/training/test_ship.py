@@ -16,11 +16,12 @@ import pytest
 
 from aquashield.evaluate import evaluate_policy
 from shield.index import load_index
+from shield.spec import load_decision_properties
 from training.nets import Arch
 from training.ppo import PPOConfig
 from training.rainbow import RainbowConfig
-from training.ship import ShipConfig, ShipError, ship, train_command
-from training.train import Algo, TrainConfig, train
+from training.ship import ReshieldConfig, ShipConfig, ShipError, reshield, ship, train_command
+from training.train import Algo, TrainConfig, property_file, train
 
 
 def _run(out: Path, algo: Algo, seed: int, verify: bool = True) -> Path:
@@ -148,3 +149,67 @@ def test_the_recorded_train_command_gives_a_collision_margin_where_the_run_had_o
             == f"{base} --out runs/per_s1")
     assert (train_command(Path("runs/per_s1"), summary | {"collision_margin_m": 0.3})
             == f"{base} --collision-margin 0.3 --out runs/per_s1")
+
+
+SHIPPED = Path(__file__).resolve().parents[2] / "policies"
+
+
+def _installed(dest: Path, name: str) -> Path:
+    """A copy of the shipped policy ``name`` (model, index, report, provenance) in ``dest``."""
+    import shutil
+
+    dest.mkdir()
+    for suffix in (".onnx", ".shield", ".provenance.json"):
+        shutil.copyfile(SHIPPED / f"{name}{suffix}", dest / f"{name}{suffix}")
+    shutil.copytree(SHIPPED / f"{name}_report", dest / f"{name}_report")
+    return dest
+
+
+def test_reshield_verifies_the_installed_model_against_the_properties_as_they_are_now(tmp_path, monkeypatch):
+    dest = _installed(tmp_path / "policies", "continuous")
+    old = json.loads((dest / "continuous.provenance.json").read_text())
+    # A changed property file: theta0 narrowed to target bearings from -0.5 (its lower box's last entry).
+    spec = tmp_path / "changed.toml"
+    spec.write_text(property_file(False).read_text().replace(
+        "0.24, 0.24, 0.24, 0.24, 0.24, 0.00, -1.00]", "0.24, 0.24, 0.24, 0.24, 0.24, 0.00, -0.50]", 1))
+    monkeypatch.setattr("training.train.property_file", lambda discrete: spec)
+    model = (dest / "continuous.onnx").read_bytes()
+    prov = reshield(ReshieldConfig("continuous", "pytest: theta0 narrowed", dest, test_episodes=3,
+                                   verify_timeout_s=1.0, workers=1), log=lambda _m: None)
+    assert (dest / "continuous.onnx").read_bytes() == model  # the model is unchanged
+    index = load_index(dest / "continuous.shield", hashlib.sha256(model).hexdigest())
+    for tree, prop in zip(index.trees, load_decision_properties(spec), strict=True):
+        assert tree.property == prop.name
+        assert [(lo, hi) for lo, hi in tree.roots] == [(lo.tolist(), hi.tolist()) for lo, hi in prop.boxes]
+    assert index.trees[0].roots[0][0][16] == -0.5 and index.trees[1].roots[0][0][16] == -1.0
+    on_disk = json.loads((dest / "continuous.provenance.json").read_text())
+    assert on_disk == prov
+    assert prov["reshielded"]["why"] == "pytest: theta0 narrowed"
+    assert prov["reshielded"]["properties_sha256"] == hashlib.sha256(spec.read_bytes()).hexdigest()
+    before = prov["reshielded"]["before"]
+    assert before["verification"] == old["verification"]
+    assert before["test_scenario_targets_shielded_env"] == old["test_scenario_targets_shielded_env"]
+    assert prov["command"] == old["command"] and prov["onnx_sha256"] == old["onnx_sha256"]
+    shielded = evaluate_policy(dest / "continuous.onnx", "test", 3, 0, shield=dest / "continuous.shield")
+    shielded.pop("steps")
+    assert prov["test_scenario_targets_shielded_env"] == {**shielded, "how": ANY}
+    assert [v["property"] for v in prov["verification"]] == ["theta0", "theta1", "theta2"]
+    assert not [p for p in dest.iterdir() if p.name.startswith(".")]  # no staging left behind
+
+
+def test_reshield_refuses_a_policy_it_cannot_trust_with_the_fix(tmp_path):
+    dest = _installed(tmp_path / "policies", "continuous")
+    with pytest.raises(ShipError, match="--why"):
+        reshield(ReshieldConfig("continuous", "  ", dest), log=lambda _m: None)
+    with pytest.raises(ShipError, match=r"discrete\.onnx: no such file"):
+        reshield(ReshieldConfig("discrete", "x", dest), log=lambda _m: None)
+    prov = dest / "continuous.provenance.json"
+    good = prov.read_text()
+    prov.write_text(good.replace('"onnx_sha256": "', '"onnx_sha256": "0', 1))
+    with pytest.raises(ShipError, match="the provenance is not this model's"):
+        reshield(ReshieldConfig("continuous", "x", dest), log=lambda _m: None)
+    prov.write_text(good[:100])
+    r = subprocess.run([sys.executable, "-m", "aquashield.cli", "reshield", "--name", "continuous", "--why", "x",
+                        "--dest", str(dest)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "not a provenance file" in r.stderr and "Traceback" not in r.stderr
+    assert prov.read_text() == good[:100]  # nothing was replaced
