@@ -339,7 +339,8 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
     (:func:`training.train.property_file`), flies the test scenario again with the new index,
     and installs the index, report and provenance; the model is unchanged. The provenance
     keeps the verification and test records it replaces under ``reshielded.before``, with the
-    reason, the commit that replaced them and the property file's hash. Returns the provenance."""
+    reason, the commit that replaced them and each property's hash as the index header
+    records it (of its boxes and conditions, not the file's comments). Returns the provenance."""
     from training.train import git_commit, property_file, verify_policy
 
     if cfg.name not in NAMES:
@@ -377,9 +378,16 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
         prov["verified_by"] = (f"aquashield reshield: training.train.verify_policy, {cfg.verify_timeout_s:g} s per "
                                f"property, the state bounded over the {cfg.scenario!r} scenario's episode")
         prov["reshielded"] = {"why": cfg.why, "commit": git_commit(), "properties": spec.name,
-                              "properties_sha256": hashlib.sha256(spec.read_bytes()).hexdigest(), "before": before}
+                              "properties_sha256": _property_hashes(spec), "before": before}
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return prov
 
+
+
+def _property_hashes(spec: Path) -> dict[str, str]:
+    """Each property's SHA-256 as :mod:`shield.index` records it in the index header."""
+    from shield.spec import load_decision_properties
+
+    return {p.name: hashlib.sha256(p.text().encode()).hexdigest() for p in load_decision_properties(spec)}

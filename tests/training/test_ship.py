@@ -185,7 +185,8 @@ def test_reshield_verifies_the_installed_model_against_the_properties_as_they_ar
     on_disk = json.loads((dest / "continuous.provenance.json").read_text())
     assert on_disk == prov
     assert prov["reshielded"]["why"] == "pytest: theta0 narrowed"
-    assert prov["reshielded"]["properties_sha256"] == hashlib.sha256(spec.read_bytes()).hexdigest()
+    assert prov["reshielded"]["properties_sha256"] == {  # as the index header records them
+        p.name: hashlib.sha256(p.text().encode()).hexdigest() for p in load_decision_properties(spec)}
     before = prov["reshielded"]["before"]
     assert before["verification"] == old["verification"]
     assert before["test_scenario_targets_shielded_env"] == old["test_scenario_targets_shielded_env"]
