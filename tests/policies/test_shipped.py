@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 
 from shield.index import load_index
+from shield.spec import load_decision_properties
+from training.train import property_file
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
 
@@ -29,6 +31,17 @@ def test_index_and_provenance_match_the_model(name):
     if name == "continuous":  # distilled from the discrete policy shipped beside it
         assert prov["teacher"]["sha256"] == hashlib.sha256((POLICIES / "discrete.onnx").read_bytes()).hexdigest()
     assert (POLICIES / f"{name}_report" / "report.md").exists()
+
+
+@pytest.mark.parametrize("name", ["discrete", "continuous"])
+def test_index_is_over_the_properties_as_they_are_now(name):
+    sha = hashlib.sha256((POLICIES / f"{name}.onnx").read_bytes()).hexdigest()
+    trees = {t.property: t for t in load_index(POLICIES / f"{name}.shield", sha).trees}
+    for prop in load_decision_properties(property_file(name == "discrete")):
+        boxes = [(lo.tolist(), hi.tolist()) for lo, hi in prop.boxes]
+        assert [(lo, hi) for lo, hi in trees[prop.name].roots] == boxes, (
+            f"policies/{name}.shield was built for other {prop.name} boxes than the property file's; rebuild it with "
+            f"`aquashield reshield --name {name} --why ...`")
 
 
 @pytest.mark.slow
