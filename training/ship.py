@@ -114,14 +114,11 @@ def ship(cfg: ShipConfig, log=print) -> dict:
     from aquashield.evaluate import evaluate_policy
     from runtime.policy import Policy
 
-    if cfg.name not in NAMES:
-        raise ShipError(f"policy name {cfg.name!r} is not one of {', '.join(NAMES)}")
+    _check_name_and_timeout(cfg.name, cfg.verify_timeout_s)
     if not cfg.runs:
         raise ShipError("no candidate runs given")
     if cfg.candidates not in CANDIDATES:
         raise ShipError(f"candidates {cfg.candidates!r} is not one of {', '.join(CANDIDATES)}")
-    if cfg.verify_timeout_s <= 0:
-        raise ShipError(f"verify timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     summaries = [_candidate(r, cfg.name) for r in cfg.runs]
     if cfg.candidates == "ensemble":
         return _ship_ensemble(cfg, summaries, log)
@@ -162,6 +159,13 @@ def ship(cfg: ShipConfig, log=print) -> dict:
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return prov
+
+
+def _check_name_and_timeout(name: str, verify_timeout_s: float) -> None:
+    if name not in NAMES:
+        raise ShipError(f"policy name {name!r} is not one of {', '.join(NAMES)}")
+    if verify_timeout_s <= 0:
+        raise ShipError(f"verify timeout {verify_timeout_s} must be positive (seconds per property)")
 
 
 def _test_both(cfg: ShipConfig, model: Path, index: Path, log) -> tuple[dict, dict]:
@@ -338,17 +342,15 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
     """Verifies an installed policy again against the current property file of its family
     (:func:`training.train.property_file`), flies the test scenario again with the new index,
     and installs the index, report and provenance; the model is unchanged. The provenance
-    keeps the verification and test records it replaces under ``reshielded.before``, with the
-    reason, the commit that replaced them and each property's hash as the index header
-    records it (of its boxes and conditions, not the file's comments). Returns the provenance."""
+    keeps the verification and test records it replaces (and an earlier rebuild's record)
+    under ``reshielded.before``, with the reason, the commit that replaced them and each
+    property's hash as the index header records it (of its boxes and conditions, not the
+    file's comments). Returns the provenance."""
     from training.train import git_commit, property_file, verify_policy
 
-    if cfg.name not in NAMES:
-        raise ShipError(f"policy name {cfg.name!r} is not one of {', '.join(NAMES)}")
+    _check_name_and_timeout(cfg.name, cfg.verify_timeout_s)
     if not cfg.why.strip():
         raise ShipError("say why the index is rebuilt (--why), for the provenance")
-    if cfg.verify_timeout_s <= 0:
-        raise ShipError(f"verify timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     model, prov_path = cfg.dest / f"{cfg.name}.onnx", cfg.dest / f"{cfg.name}.provenance.json"
     for f in (model, prov_path):
         if not f.is_file():
@@ -372,7 +374,8 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
         ship_cfg = ShipConfig([], cfg.name, cfg.dest, test_episodes=cfg.test_episodes, seed=cfg.seed)
         test, shielded = _test_both(ship_cfg, model, index, log)
         records = _test_records(ship_cfg, test, shielded)
-        before = {k: prov[k] for k in ("verification", "verified_by", *records) if k in prov}
+        # an earlier rebuild's record goes into this one's, so that a second rebuild loses nothing
+        before = {k: prov[k] for k in ("verification", "verified_by", *records, "reshielded") if k in prov}
         prov |= records
         prov["verification"] = verification
         prov["verified_by"] = (f"aquashield reshield: training.train.verify_policy, {cfg.verify_timeout_s:g} s per "
@@ -383,7 +386,6 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return prov
-
 
 
 def _property_hashes(spec: Path) -> dict[str, str]:

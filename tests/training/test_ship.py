@@ -196,6 +196,10 @@ def test_reshield_verifies_the_installed_model_against_the_properties_as_they_ar
     assert prov["test_scenario_targets_shielded_env"] == {**shielded, "how": ANY}
     assert [v["property"] for v in prov["verification"]] == ["theta0", "theta1", "theta2"]
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]  # no staging left behind
+    again = reshield(ReshieldConfig("continuous", "pytest: again", dest, test_episodes=3, verify_timeout_s=1.0,
+                                    workers=1), log=lambda _m: None)
+    assert again["reshielded"]["why"] == "pytest: again"
+    assert again["reshielded"]["before"]["reshielded"] == prov["reshielded"]  # the first rebuild's record is kept
 
 
 def test_reshield_refuses_a_policy_it_cannot_trust_with_the_fix(tmp_path):
