@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim_fmu.baseline import action_kinematics
+from sim_fmu.baseline import CALM_OPEN_WATER, action_kinematics
 from sim_fmu.contract import DISCRETE_MOTOR_TABLE, RAY_ANGLES_DEG, Action
 from sim_fmu.fmu import BatchFmu, ResetRequest
 
-CALM = {"waves.Hs": 0.0, "waves.HsMin": 0.0, "waves.HsMax": 0.0, "arena.northMin": -500.0,
-        "arena.northMax": 500.0, "arena.eastMin": -500.0, "arena.eastMax": 500.0}
 HULL_BOUND_M = 0.5 * float(np.hypot(2.0, 1.08))
 """The bounding circle of the 2 m x 1.08 m hull (the FMU's collision pre-check)."""
 TURNS = (Action.WEAK_LEFT, Action.LEFT, Action.STRONG_LEFT)
@@ -30,7 +28,7 @@ RAY = 5
 def swept_band(from_full_speed: bool, hold_s: float = 15.0) -> dict[Action, tuple[float, float]]:
     """(nearest, farthest) range on ray ``RAY`` that each turn's hull circle covers."""
     n = len(TURNS)
-    with BatchFmu.open(n, CALM) as fmu:
+    with BatchFmu.open(n, CALM_OPEN_WATER) as fmu:
         fmu.request_resets([ResetRequest(k, 0.0, 0.0, 0.0, 0) for k in range(n)])
         fmu.step()
         if from_full_speed:

@@ -66,7 +66,7 @@ def write_index(path: str | Path, model_sha256: str, results: list[tuple[Spec, R
         dim, left, value, label, bad = _arrays(res.tree)
         trees.append({
             "property": spec.name,
-            "property_sha256": hashlib.sha256(spec.text().encode()).hexdigest(),
+            "property_sha256": spec.sha256(),
             "clauses": [{"C": c.C.tolist(), "d": c.d.tolist()} for c in spec.clauses],
             "n_outputs": spec.n_outputs,
             "forbidden_actions": list(spec.forbidden_actions),

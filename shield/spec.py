@@ -14,6 +14,7 @@ three properties for both action spaces.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 import re
@@ -81,6 +82,10 @@ class Spec:
         for c in self.clauses:
             parts.append("clause " + ";".join(f"{row.tolist()}<={v!r}" for row, v in zip(c.C, c.d, strict=True)))
         return "\n".join(parts)
+
+    def sha256(self) -> str:
+        """SHA-256 of :meth:`text`: the property's identity in an index header and a provenance."""
+        return hashlib.sha256(self.text().encode()).hexdigest()
 
 
 # ---------------------------------------------------------------------- VNN-LIB

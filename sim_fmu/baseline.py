@@ -18,6 +18,9 @@ import numpy as np
 
 from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_RAYS, OBS_BEARING, OBS_DISTANCE, RAY_ANGLES_DEG, Action
 
+CALM_OPEN_WATER = {"waves.Hs": 0.0, "waves.HsMin": 0.0, "waves.HsMax": 0.0, "arena.northMin": -500.0,
+                   "arena.northMax": 500.0, "arena.eastMin": -500.0, "arena.eastMax": 500.0}
+"""FMU parameters for calm water with the arena's walls far away: the boat's own kinematics."""
 HULL_RADIUS_M = 1.15
 """Radius of the circle around the 2 m x 1.08 m hull, plus a little margin."""
 
@@ -27,9 +30,7 @@ def action_kinematics() -> np.ndarray:
     """(7, 2) steady (speed m/s, yaw rate rad/s) of each discrete action, measured on the FMU."""
     from sim_fmu.fmu import BatchFmu, ResetRequest
 
-    calm = {"waves.Hs": 0.0, "waves.HsMin": 0.0, "waves.HsMax": 0.0, "arena.northMin": -500.0,
-            "arena.northMax": 500.0, "arena.eastMin": -500.0, "arena.eastMax": 500.0}
-    with BatchFmu.open(len(Action), calm) as fmu:
+    with BatchFmu.open(len(Action), CALM_OPEN_WATER) as fmu:
         fmu.request_resets([ResetRequest(k, 0.0, 0.0, 0.0, 0) for k in range(len(Action))])
         fmu.step()
         fmu.inputs[:] = DISCRETE_MOTOR_TABLE

@@ -392,4 +392,4 @@ def _property_hashes(spec: Path) -> dict[str, str]:
     """Each property's SHA-256 as :mod:`shield.index` records it in the index header."""
     from shield.spec import load_decision_properties
 
-    return {p.name: hashlib.sha256(p.text().encode()).hexdigest() for p in load_decision_properties(spec)}
+    return {p.name: p.sha256() for p in load_decision_properties(spec)}
