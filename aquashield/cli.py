@@ -393,8 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--verify-timeout", type=float, default=30.0, help="verification seconds per property "
                    "(default: 30)")
     t.add_argument("--teacher", metavar="ONNX", help="ppo, gppo, peppo: a trained discrete policy (policy.onnx "
-                   "of a per run, or policies/discrete.onnx) whose motor commands the learner is pulled towards "
-                   "on the states it visits (kickstarting); distill: the policy to distil (required)")
+                   "of a per run, or policies/teacher/discrete.onnx) whose motor commands the learner is pulled "
+                   "towards on the states it visits (kickstarting); distill: the policy to distil (required)")
     t.add_argument("--student", choices=["continuous", "discrete"],
                    help="distill: the student's action space, motor powers or the 7 steering actions; its labels "
                         "and its loss obey that space's shipped properties (default: continuous)")

@@ -32,7 +32,7 @@ class Teacher:
         self.path = Path(path)
         if not self.path.is_file():
             raise TrainError(f"--teacher {self.path}: no such file; give a discrete policy ONNX "
-                             "(a policy.onnx of a per, rainbow or grainbow run, or policies/discrete.onnx)")
+                             "(a policy.onnx of a per, rainbow or grainbow run, or policies/teacher/discrete.onnx)")
         try:
             policy = Policy(self.path, warmup=0)
         except PolicyError as e:

@@ -152,7 +152,7 @@ class TrainConfig:
                              "the action is ignored, and an RL learner would credit it with the brake's outcome")
         if self.algo is Algo.DISTILL and self.teacher is None:
             raise ValueError("--algo distill needs --teacher: the discrete policy ONNX to distil "
-                             "(policies/discrete.onnx, or a per run's policy.onnx)")
+                             "(policies/teacher/discrete.onnx, or a per run's policy.onnx)")
 
 
 _HERE = Path(__file__).resolve().parent

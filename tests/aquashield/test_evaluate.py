@@ -50,9 +50,9 @@ def test_a_guard_that_never_intervenes_changes_nothing(monkeypatch):
 
 
 def test_the_real_guard_intervenes_on_the_test_scenario():
-    # The properties apply rarely on this scenario (54 interventions in 3600 episodes over seeds 0-11):
-    # seed 5's first one comes in its 53rd episode.
-    r = evaluate_policy(POLICIES / "discrete.onnx", "test", 53, 5, shield=POLICIES / "discrete.shield")
+    # The shipped student obeys the properties nearly everywhere: 2 interventions in 3600 episodes
+    # over seeds 0-11, the first in seed 2's 119th episode.
+    r = evaluate_policy(POLICIES / "discrete.onnx", "test", 119, 2, shield=POLICIES / "discrete.shield")
     assert r["shield_repair"] == "nearest"  # the runtime's default, recorded with the figures
     assert r["interventions"] > 0 and r["decisions"] > r["episodes"]
     assert 0 <= r["collisions_after_intervention"] <= r["collisions"]

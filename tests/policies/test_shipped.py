@@ -14,6 +14,7 @@ from shield.spec import load_decision_properties
 from training.train import property_file
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
+TEACHER = POLICIES / "teacher" / "discrete.onnx"
 
 
 @pytest.mark.parametrize("name", ["discrete", "continuous"])
@@ -27,21 +28,29 @@ def test_index_and_provenance_match_the_model(name):
     for key in ("command", "commit", "seed", "episodes", "wall_clock_s", "test_scenario_targets_unshielded_env",
                 "test_scenario_targets_shielded_env"):
         assert key in prov, key
-    assert prov["algorithm"] == {"discrete": "per", "continuous": "distill"}[name]
-    if name == "continuous":  # distilled from the discrete policy shipped beside it
-        assert prov["teacher"]["sha256"] == hashlib.sha256((POLICIES / "discrete.onnx").read_bytes()).hexdigest()
+    # both are students of the PER ensemble kept as policies/teacher/discrete.onnx
+    assert prov["algorithm"] == "distill"
+    assert prov["teacher"]["sha256"] == hashlib.sha256(TEACHER.read_bytes()).hexdigest()
     assert (POLICIES / f"{name}_report" / "report.md").exists()
 
 
-@pytest.mark.parametrize("name", ["discrete", "continuous"])
+def test_the_teacher_is_the_per_ensemble_with_its_own_index():
+    sha = hashlib.sha256(TEACHER.read_bytes()).hexdigest()
+    load_index(TEACHER.with_suffix(".shield"), sha)
+    prov = json.loads(TEACHER.with_suffix(".provenance.json").read_text())
+    assert prov["onnx_sha256"] == sha and prov["algorithm"] == "per"
+    assert prov["selected_as"].startswith("the mean of the outputs of every best-k model")
+
+
+@pytest.mark.parametrize("name", ["discrete", "continuous", "teacher/discrete"])
 def test_index_is_over_the_properties_as_they_are_now(name):
     sha = hashlib.sha256((POLICIES / f"{name}.onnx").read_bytes()).hexdigest()
     trees = {t.property: t for t in load_index(POLICIES / f"{name}.shield", sha).trees}
-    for prop in load_decision_properties(property_file(name == "discrete")):
+    for prop in load_decision_properties(property_file(name.endswith("discrete"))):
         boxes = [(lo.tolist(), hi.tolist()) for lo, hi in prop.boxes]
         assert [(lo, hi) for lo, hi in trees[prop.name].roots] == boxes, (
             f"policies/{name}.shield was built for other {prop.name} boxes than the property file's; rebuild it with "
-            f"`aquashield reshield --name {name} --why ...`")
+            f"`aquashield reshield --name {Path(name).name} --dest {(POLICIES / name).parent} --why ...`")
 
 
 @pytest.mark.slow

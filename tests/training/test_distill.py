@@ -26,7 +26,7 @@ from training.train import Algo, TrainConfig, resume_settings, train
 from .test_train import _cfg, _rows
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ROOT / "policies" / "discrete.onnx"
+TEACHER = ROOT / "policies" / "teacher" / "discrete.onnx"  # the PER ensemble
 SMALL = DistillConfig(update_every=8, epochs=20, minibatch=256, dataset=20_000, property_samples=2000)
 PROPERTIES = ROOT / "shield" / "properties"
 CONTINUOUS = load_decision_properties(PROPERTIES / "paper_continuous.toml")
@@ -51,7 +51,7 @@ def _violation(agent: Distill, n: int = 3000) -> list[float]:
 
 def _teacher_flown_observations(steps: int, seed: int) -> np.ndarray:
     """Observations of the training scenario along the teacher's own paths (held out)."""
-    teacher = Teacher(SHIPPED)
+    teacher = Teacher(TEACHER)
     env = AquaticNavVectorEnv(4, "training", "continuous")
     try:
         obs, _ = env.reset(seed=seed)
@@ -65,7 +65,7 @@ def _teacher_flown_observations(steps: int, seed: int) -> np.ndarray:
 
 
 def test_the_first_iteration_flies_the_teacher_and_beta_then_halves():
-    teacher = Teacher(SHIPPED)
+    teacher = Teacher(TEACHER)
     agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=teacher)
     obs = _teacher_flown_observations(5, seed=1)
     np.testing.assert_array_equal(agent.act(obs), teacher.commands(obs))
@@ -84,7 +84,7 @@ def test_the_first_iteration_flies_the_teacher_and_beta_then_halves():
 
 
 def test_an_ignored_step_stays_out_of_the_data_set():
-    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(SHIPPED))
+    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(TEACHER))
     obs = _teacher_flown_observations(1, seed=2)
     agent.act(obs)
     agent.observe(obs, None, None, None, np.zeros(4, bool), np.zeros(4, bool), np.array([True, False, True, False]))
@@ -94,9 +94,9 @@ def test_an_ignored_step_stays_out_of_the_data_set():
 
 def test_a_short_run_brings_the_student_near_the_teachers_commands(tmp_path):
     held_out = _teacher_flown_observations(150, seed=123)
-    target = Teacher(SHIPPED).commands(held_out)
-    cfg = _cfg(Algo.DISTILL, tmp_path / "run", episodes=32, teacher=SHIPPED, distill=SMALL)
-    start = Distill(Arch.MLP, cfg.num_envs, SMALL, cfg.seed, Teacher(SHIPPED))
+    target = Teacher(TEACHER).commands(held_out)
+    cfg = _cfg(Algo.DISTILL, tmp_path / "run", episodes=32, teacher=TEACHER, distill=SMALL)
+    start = Distill(Arch.MLP, cfg.num_envs, SMALL, cfg.seed, Teacher(TEACHER))
     with torch.no_grad():
         before = float(np.abs(start.pi(torch.as_tensor(held_out))[0].numpy() - target).sum(1).mean())
     summary = train(cfg)
@@ -107,8 +107,8 @@ def test_a_short_run_brings_the_student_near_the_teachers_commands(tmp_path):
 
 
 def test_a_distilled_run_exports_a_continuous_policy_that_names_its_teacher_and_resumes_exactly(tmp_path):
-    whole = train(_cfg(Algo.DISTILL, tmp_path / "whole", episodes=16, teacher=SHIPPED, distill=SMALL))
-    assert whole["teacher"]["sha256"] == Teacher(SHIPPED).sha256
+    whole = train(_cfg(Algo.DISTILL, tmp_path / "whole", episodes=16, teacher=TEACHER, distill=SMALL))
+    assert whole["teacher"]["sha256"] == Teacher(TEACHER).sha256
     model = tmp_path / "whole" / "policy.onnx"
     meta = {p.key: p.value for p in onnx.load(str(model)).metadata_props}
     assert meta["aquashield.algorithm"] == "distill"
@@ -116,8 +116,8 @@ def test_a_distilled_run_exports_a_continuous_policy_that_names_its_teacher_and_
     assert json.loads(meta["aquashield.teacher"])["sha256"] == whole["teacher"]["sha256"]
     assert not Policy(model, warmup=0).discrete
     cut = tmp_path / "cut"
-    train(_cfg(Algo.DISTILL, cut, episodes=8, teacher=SHIPPED, distill=SMALL))
-    resumed = train(replace(_cfg(Algo.DISTILL, cut, episodes=16, teacher=SHIPPED, distill=SMALL), resume=True))
+    train(_cfg(Algo.DISTILL, cut, episodes=8, teacher=TEACHER, distill=SMALL))
+    resumed = train(replace(_cfg(Algo.DISTILL, cut, episodes=16, teacher=TEACHER, distill=SMALL), resume=True))
     assert resumed["steps"] == whole["steps"]
     assert _rows(tmp_path / "whole" / "metrics.csv") == _rows(cut / "metrics.csv")
     assert (tmp_path / "whole" / "final.onnx").read_bytes() == (cut / "final.onnx").read_bytes()
@@ -127,7 +127,7 @@ def test_distill_refuses_a_missing_teacher_a_recurrent_student_and_bad_settings(
     with pytest.raises(ValueError, match="--algo distill needs --teacher"):
         TrainConfig(Algo.DISTILL, tmp_path).validate()
     with pytest.raises(TrainError, match="--arch mlp"):
-        Distill(Arch.LSTM, 4, SMALL, seed=0, teacher=Teacher(SHIPPED))
+        Distill(Arch.LSTM, 4, SMALL, seed=0, teacher=Teacher(TEACHER))
     for bad in ({"update_every": 0}, {"epochs": 0}, {"lr": 0.0}, {"beta_decay": 1.5}, {"candidate_beta": -0.1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             DistillConfig(**bad)
@@ -135,20 +135,20 @@ def test_distill_refuses_a_missing_teacher_a_recurrent_student_and_bad_settings(
 
 def test_best_k_candidates_are_kept_only_once_the_student_flies(tmp_path):
     """While beta is high the success rate is the teacher's: no student is kept for it."""
-    early = train(_cfg(Algo.DISTILL, tmp_path / "early", episodes=16, teacher=SHIPPED, distill=SMALL))
+    early = train(_cfg(Algo.DISTILL, tmp_path / "early", episodes=16, teacher=TEACHER, distill=SMALL))
     assert early["best"] == [] and not list((tmp_path / "early" / "best").iterdir())
     assert (tmp_path / "early" / "policy.onnx").read_bytes() == (tmp_path / "early" / "final.onnx").read_bytes()
-    kept = train(_cfg(Algo.DISTILL, tmp_path / "kept", episodes=16, teacher=SHIPPED,
+    kept = train(_cfg(Algo.DISTILL, tmp_path / "kept", episodes=16, teacher=TEACHER,
                       distill=replace(SMALL, candidate_beta=1.0)))
     assert [b["episode"] for b in kept["best"]] == [16]
 
 
 def test_episodes_to_95_count_only_once_the_student_flies(tmp_path):
     teacher_only = replace(SMALL, update_every=1000)  # beta stays 1: the teacher flies every step
-    summary = train(_cfg(Algo.DISTILL, tmp_path / "t", episodes=100, teacher=SHIPPED, distill=teacher_only))
+    summary = train(_cfg(Algo.DISTILL, tmp_path / "t", episodes=100, teacher=TEACHER, distill=teacher_only))
     assert summary["final_success_rate"] >= 0.95  # the teacher's flying
     assert summary["episodes_to_95"] is None
-    counted = train(_cfg(Algo.DISTILL, tmp_path / "c", episodes=100, teacher=SHIPPED,
+    counted = train(_cfg(Algo.DISTILL, tmp_path / "c", episodes=100, teacher=TEACHER,
                          distill=replace(teacher_only, candidate_beta=1.0)))
     assert counted["episodes_to_95"] == 100
 
@@ -156,7 +156,7 @@ def test_episodes_to_95_count_only_once_the_student_flies(tmp_path):
 def test_the_command_line_trains_a_feed_forward_student_unless_told_otherwise(tmp_path, capsys):
     from aquashield.cli import main
 
-    common = ["train", "--algo", "distill", "--teacher", str(SHIPPED), "--episodes", "4", "--num-envs", "2",
+    common = ["train", "--algo", "distill", "--teacher", str(TEACHER), "--episodes", "4", "--num-envs", "2",
               "--no-verify"]
     assert main([*common, "--out", str(tmp_path / "run")]) == 0
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["arch"] == "mlp"
@@ -165,7 +165,7 @@ def test_the_command_line_trains_a_feed_forward_student_unless_told_otherwise(tm
 
 
 def test_labels_obey_each_continuous_property_by_the_margin_inside_its_box():
-    teacher = Teacher(SHIPPED)
+    teacher = Teacher(TEACHER)
     agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=teacher, properties=CONTINUOUS)
     for k, spec in enumerate(CONTINUOUS):
         x = _box_points(spec, 300, seed=k)
@@ -183,7 +183,7 @@ def test_labels_obey_each_continuous_property_by_the_margin_inside_its_box():
 
 
 def test_the_hinge_is_the_shortfall_from_obeying_by_the_margin():
-    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(SHIPPED), properties=CONTINUOUS)
+    agent = Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(TEACHER), properties=CONTINUOUS)
     names = [s.name for s in CONTINUOUS]
     # theta0 asks left - right > 0.2, by the margin 0.1: at least 0.3.
     y = torch.tensor([[0.0, 0.0], [0.3, 0.1], [1.0, 0.5]])
@@ -197,7 +197,7 @@ def test_the_hinge_is_the_shortfall_from_obeying_by_the_margin():
 
 @pytest.mark.parametrize("student", ["continuous", "discrete"])
 def test_box_samples_teach_the_student_to_obey_where_it_never_flew(student):
-    teacher = Teacher(SHIPPED)
+    teacher = Teacher(TEACHER)
     flown = _teacher_flown_observations(300, seed=5)
     fitted = []
     for samples in (0, 4000):
@@ -212,7 +212,7 @@ def test_box_samples_teach_the_student_to_obey_where_it_never_flew(student):
 
 def test_distill_refuses_properties_that_are_not_over_the_motors_and_bad_property_settings():
     with pytest.raises(TrainError, match="paper_continuous"):
-        Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(SHIPPED),
+        Distill(Arch.MLP, 4, SMALL, seed=0, teacher=Teacher(TEACHER),
                 properties=load_decision_properties(PROPERTIES / "paper_discrete.toml"))
     for bad in ({"property_samples": -1}, {"property_margin": 0.0}, {"property_weight": -1.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
@@ -224,12 +224,12 @@ def test_a_checkpoint_from_before_the_properties_resumes_without_them(tmp_path):
     new = ("obey_properties", "property_samples", "property_margin", "property_weight")
     before = {k: v for k, v in asdict(DistillConfig()).items() if k not in new}
     torch.save({"config": {"distill": before}}, tmp_path / "run" / "checkpoint.pt")
-    cfg, taken = resume_settings(TrainConfig(Algo.DISTILL, tmp_path / "run", teacher=SHIPPED, resume=True))
+    cfg, taken = resume_settings(TrainConfig(Algo.DISTILL, tmp_path / "run", teacher=TEACHER, resume=True))
     assert not cfg.distill.obey_properties
     assert taken == ["distill.obey_properties=False (default now True)"]
-    plain = Distill(Arch.MLP, 4, cfg.distill, seed=0, teacher=Teacher(SHIPPED), properties=CONTINUOUS)
+    plain = Distill(Arch.MLP, 4, cfg.distill, seed=0, teacher=Teacher(TEACHER), properties=CONTINUOUS)
     x = _box_points(CONTINUOUS[0], 50, seed=9)
-    np.testing.assert_array_equal(plain.labels(x), Teacher(SHIPPED).commands(x))  # no repair, no box samples
+    np.testing.assert_array_equal(plain.labels(x), Teacher(TEACHER).commands(x))  # no repair, no box samples
     assert len(plain._box_samples()[0]) == 0
 
 
@@ -241,7 +241,7 @@ straight ahead; between obstacles a strong turn becomes the weak turn the same w
 
 
 def test_discrete_labels_take_the_nearest_allowed_action_inside_each_property_box():
-    teacher = Teacher(SHIPPED)
+    teacher = Teacher(TEACHER)
     agent = Distill(Arch.MLP, 4, SMALL_D, seed=0, teacher=teacher, properties=DISCRETE)
     for k, spec in enumerate(DISCRETE):
         x = _box_points(spec, 400, seed=k)
@@ -257,7 +257,7 @@ def test_discrete_labels_take_the_nearest_allowed_action_inside_each_property_bo
 
 
 def test_the_discrete_hinge_asks_every_forbidden_logit_below_the_best_allowed_by_the_margin():
-    agent = Distill(Arch.MLP, 4, SMALL_D, seed=0, teacher=Teacher(SHIPPED), properties=DISCRETE)
+    agent = Distill(Arch.MLP, 4, SMALL_D, seed=0, teacher=Teacher(TEACHER), properties=DISCRETE)
     theta0 = [s.name for s in DISCRETE].index("theta0")  # forbids 4, 5, 6; the margin is 1
     z = torch.tensor([[0.0, 0, 0, 5, 0, 0, 0], [0.0, 0, 0, 0.5, 0, 0, 0], [0.0, 0, 0, 0, 2, 0, 0],
                       [1.0, 0, 0, 0, 0, 0, 3]])
@@ -265,7 +265,7 @@ def test_the_discrete_hinge_asks_every_forbidden_logit_below_the_best_allowed_by
 
 
 def test_a_discrete_student_run_exports_a_q_policy_verified_on_the_discrete_properties(tmp_path):
-    cfg = replace(_cfg(Algo.DISTILL, tmp_path / "run", episodes=16, teacher=SHIPPED, distill=SMALL_D),
+    cfg = replace(_cfg(Algo.DISTILL, tmp_path / "run", episodes=16, teacher=TEACHER, distill=SMALL_D),
                   verify=True, verify_timeout_s=1.0, workers=1)
     assert cfg.discrete
     summary = train(cfg)
@@ -282,7 +282,7 @@ def test_the_command_line_takes_a_student_for_distill_alone(tmp_path, capsys):
     from aquashield.cli import main
 
     common = ["--episodes", "4", "--num-envs", "2", "--no-verify", "--student", "discrete"]
-    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--out", str(tmp_path / "d")]) == 0
+    assert main(["train", "--algo", "distill", "--teacher", str(TEACHER), *common, "--out", str(tmp_path / "d")]) == 0
     assert json.loads((tmp_path / "d" / "summary.json").read_text())["action"] == "discrete"
     assert main(["train", "--algo", "per", "--arch", "mlp", *common, "--out", str(tmp_path / "per")]) == 2
     assert "--student applies to --algo distill" in capsys.readouterr().err
@@ -290,7 +290,7 @@ def test_the_command_line_takes_a_student_for_distill_alone(tmp_path, capsys):
 
 
 def test_a_teacher_with_another_action_table_cannot_teach_a_discrete_student(tmp_path):
-    model = onnx.load(str(SHIPPED))
+    model = onnx.load(str(TEACHER))
     for p in model.metadata_props:
         if p.key == "aquashield.action":
             action = json.loads(p.value)
@@ -300,20 +300,20 @@ def test_a_teacher_with_another_action_table_cannot_teach_a_discrete_student(tmp
     with pytest.raises(TrainError, match="not the environment's discrete action table"):
         Distill(Arch.MLP, 4, SMALL_D, 0, Teacher(tmp_path / "astern.onnx"), properties=DISCRETE)
     with pytest.raises(TrainError, match="paper_discrete"):
-        Distill(Arch.MLP, 4, SMALL_D, 0, Teacher(SHIPPED), properties=CONTINUOUS)
+        Distill(Arch.MLP, 4, SMALL_D, 0, Teacher(TEACHER), properties=CONTINUOUS)
 
 
 def test_a_real_checkpoint_from_before_the_new_settings_resumes(tmp_path):
     """A run written before the properties and the student kind continues: the settings
     added since are not read as a change of settings."""
     run = tmp_path / "run"
-    train(_cfg(Algo.DISTILL, run, episodes=8, teacher=SHIPPED, distill=SMALL))
+    train(_cfg(Algo.DISTILL, run, episodes=8, teacher=TEACHER, distill=SMALL))
     state = torch.load(run / "checkpoint.pt", weights_only=False)
     for k in ("obey_properties", "property_samples", "property_margin", "property_weight", "student",
               "logit_margin"):
         del state["config"]["distill"][k]
     torch.save(state, run / "checkpoint.pt")
-    cfg, taken = resume_settings(replace(_cfg(Algo.DISTILL, run, episodes=16, teacher=SHIPPED, distill=SMALL),
+    cfg, taken = resume_settings(replace(_cfg(Algo.DISTILL, run, episodes=16, teacher=TEACHER, distill=SMALL),
                                          resume=True))
     assert "distill.obey_properties=False (default now True)" in taken
     assert train(cfg)["episodes"] == 16
@@ -328,17 +328,17 @@ def test_the_leg_brake_flies_in_distillation_alone(tmp_path, capsys):
 
     common = ["--episodes", "12", "--num-envs", "2", "--no-verify"]
     out = tmp_path / "brake"
-    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--leg-brake", "--out",
+    assert main(["train", "--algo", "distill", "--teacher", str(TEACHER), *common, "--leg-brake", "--out",
                  str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["leg_brake"] == {"angle_deg": 60.0, "stop_speed_mps": 0.3, "max_s": 3.0}
     assert train_command(out, summary).endswith(f" --leg-brake --out {out}")  # the provenance's command
     plain = tmp_path / "plain"
-    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--out", str(plain)]) == 0
+    assert main(["train", "--algo", "distill", "--teacher", str(TEACHER), *common, "--out", str(plain)]) == 0
     assert json.loads((plain / "summary.json").read_text())["leg_brake"] is None
     # the brake changed the flights: the same seed, other episodes
     assert _rows(out / "metrics.csv") != _rows(plain / "metrics.csv")
-    assert main(["train", "--algo", "distill", "--teacher", str(SHIPPED), *common, "--out", str(plain),
+    assert main(["train", "--algo", "distill", "--teacher", str(TEACHER), *common, "--out", str(plain),
                  "--resume", "--episodes", "14", "--leg-brake"]) == 2  # a run resumes as it started
     assert "leg_brake" in capsys.readouterr().err
     assert main(["train", "--algo", "per", "--arch", "mlp", *common, "--leg-brake", "--out",

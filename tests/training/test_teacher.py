@@ -23,7 +23,7 @@ from training.train import Algo, TrainConfig, train
 from .test_train import _cfg, _rows
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ROOT / "policies" / "discrete.onnx"
+TEACHER = ROOT / "policies" / "teacher" / "discrete.onnx"  # the PER ensemble
 ROLLOUTS = 20
 """PPO updates in the pull test: with 10 the recurrent learner came within 0.79 of its start
 to the teacher shipped since commit 36c63a4 (0.70 feed-forward), with 20 within 0.63 (0.54)."""
@@ -41,14 +41,14 @@ def _q_policy(path: Path, arch: Arch = Arch.MLP, seed: int = 0) -> Path:
 
 
 def test_the_commands_are_the_motor_rows_of_the_policys_argmax():
-    teacher, policy = Teacher(SHIPPED), Policy(SHIPPED, warmup=0)
+    teacher, policy = Teacher(TEACHER), Policy(TEACHER, warmup=0)
     obs = _obs(64)
     got = teacher.commands(obs)
     want = np.array([policy.motor_table[int(np.argmax(policy.evaluate(o)))] for o in obs])
     assert got.shape == (64, 2)
     np.testing.assert_array_equal(got, want)
     assert len({tuple(r) for r in got}) > 1  # not one constant command
-    assert teacher.describe() == {"file": str(SHIPPED), "sha256": policy.sha256}
+    assert teacher.describe() == {"file": str(TEACHER), "sha256": policy.sha256}
 
 
 def test_a_teacher_must_be_a_readable_discrete_feed_forward_policy_within_the_range(tmp_path):
@@ -62,7 +62,7 @@ def test_a_teacher_must_be_a_readable_discrete_feed_forward_policy_within_the_ra
     with pytest.raises(TrainError, match="recurrent"):
         Teacher(_q_policy(tmp_path / "lstm.onnx", Arch.LSTM))
     with pytest.raises(TrainError, match=r"outside the learner's motor range \[0, 1\]"):
-        Teacher(SHIPPED, motor_range=(0.0, 1.0))  # its pivot turns run a motor astern
+        Teacher(TEACHER, motor_range=(0.0, 1.0))  # its pivot turns run a motor astern
 
 
 def _pull(teacher: Teacher | None, probe: np.ndarray, arch: Arch) -> tuple[float, float]:
@@ -70,7 +70,7 @@ def _pull(teacher: Teacher | None, probe: np.ndarray, arch: Arch) -> tuple[float
     after ``ROLLOUTS`` rollouts of random observations with no reward at all."""
     cfg = PPOConfig(rollout=32, minibatch=64, epochs=4, lr=1e-3)
     agent = PPO(arch, 4, cfg, seed=3, teacher=teacher)
-    target = torch.as_tensor(Teacher(SHIPPED).commands(probe))
+    target = torch.as_tensor(Teacher(TEACHER).commands(probe))
 
     def distance() -> float:
         with torch.no_grad():  # a recurrent policy from the zero state
@@ -93,7 +93,7 @@ def _pull(teacher: Teacher | None, probe: np.ndarray, arch: Arch) -> tuple[float
 @pytest.mark.parametrize("arch", [Arch.MLP, Arch.LSTM])
 def test_the_teacher_term_pulls_the_mean_command_towards_the_teachers(arch):
     probe = _obs(256, 99)
-    before, taught = _pull(Teacher(SHIPPED), probe, arch)
+    before, taught = _pull(Teacher(TEACHER), probe, arch)
     same_start, untaught = _pull(None, probe, arch)
     assert before == pytest.approx(same_start)  # the same initial network
     assert taught < 0.75 * before
@@ -103,16 +103,16 @@ def test_the_teacher_term_pulls_the_mean_command_towards_the_teachers(arch):
 def test_value_based_learners_refuse_a_teacher(tmp_path):
     for algo in (Algo.RAINBOW, Algo.GRAINBOW, Algo.PER):
         with pytest.raises(ValueError, match="policy-gradient learners"):
-            TrainConfig(algo, tmp_path, teacher=SHIPPED).validate()
+            TrainConfig(algo, tmp_path, teacher=TEACHER).validate()
     with pytest.raises(ValueError, match="teacher_weight"):
         PPOConfig(teacher_weight=-1.0)
 
 
 def test_a_taught_run_records_its_teacher_and_resumes_exactly_only_with_the_same_file(tmp_path):
     teacher = tmp_path / "teacher.onnx"
-    teacher.write_bytes(SHIPPED.read_bytes())
+    teacher.write_bytes(TEACHER.read_bytes())
     whole = train(_cfg(Algo.PPO, tmp_path / "whole", episodes=16, teacher=teacher))
-    assert whole["teacher"] == {"file": str(teacher), "sha256": Teacher(SHIPPED).sha256, "weight": 1.0}
+    assert whole["teacher"] == {"file": str(teacher), "sha256": Teacher(TEACHER).sha256, "weight": 1.0}
     meta = {p.key: p.value for p in onnx.load(str(tmp_path / "whole" / "policy.onnx")).metadata_props}
     assert json.loads(meta["aquashield.teacher"])["sha256"] == whole["teacher"]["sha256"]
     cut = tmp_path / "cut"
