@@ -82,11 +82,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"--student applies to --algo distill, not {args.algo}; drop it (a {args.algo} run's "
                          f"action space follows from its algorithm)")
     arch = args.arch or ("mlp" if args.algo == "distill" else "lstm")  # distill fits a feed-forward student
+    _check_population_options(args, arch)
     cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(arch), args.seed, args.episodes, args.num_envs,
                       args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
                       args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
                       backend=_backend(args),
-                      population=PopulationConfig(every=args.population_every, workers=args.workers),
+                      population=PopulationConfig(every=args.population_every, workers=args.workers,
+                                                  **{k: getattr(args, k) for k in POPULATION_OPTIONS
+                                                     if getattr(args, k) is not None}),
                       teacher=Path(args.teacher) if args.teacher else None,
                       distill=DistillConfig(student=args.student or "continuous"),
                       collision_margin_m=args.collision_margin, leg_brake=args.leg_brake)
@@ -94,6 +97,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
     if cfg.resume:
         cfg, taken = resume_settings(cfg)
+        for name in POPULATION_OPTIONS:
+            mine, theirs = getattr(args, name), getattr(cfg.population, name)
+            if mine is not None and mine != theirs:
+                flag = "--" + name.replace("_", "-")
+                raise ValueError(f"{flag} {mine:g}: the run in {cfg.out} started with {theirs:g}, which --resume "
+                                 f"keeps; drop {flag} or start a new run in another --out")
         if taken:
             print(f"--resume: the run keeps the settings it started with: {', '.join(taken)}", file=sys.stderr)
     s = train(cfg)
@@ -108,6 +117,26 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"{100 * v['violation_upper']:.2f} %{est}")
     print(f"wrote {cfg.out}/policy.onnx" + (f", {cfg.out}/policy.shield" if cfg.verify else ""))
     return 0
+
+
+POPULATION_OPTIONS = {"children": ("grainbow", "gppo", "per", "peppo"), "mut_p": ("grainbow", "gppo", "per", "peppo"),
+                      "mut_v": ("grainbow", "gppo", "per", "peppo"), "tau": ("per", "peppo"),
+                      "replay_share": ("grainbow", "per")}
+"""The population's settings that ``train`` takes from the command line, and the algorithms
+they act on (the crossover's tau on PER and PEPPO, whose winners are blended in; the replay
+share on the Rainbow-based ones, whose replay takes evaluation transitions)."""
+
+
+def _check_population_options(args: argparse.Namespace, arch: str) -> None:
+    for name, algos in POPULATION_OPTIONS.items():
+        if getattr(args, name) is not None and args.algo not in algos:
+            flag = "--" + name.replace("_", "-")
+            raise ValueError(f"{flag} acts on --algo {'/'.join(algos)}, not {args.algo}; drop it or pick one of "
+                             f"those")
+    if args.replay_share is not None and arch != "mlp":
+        raise ValueError(f"--replay-share acts on the feed-forward network (--arch mlp), not {arch}: the LSTM's "
+                         f"replay takes no evaluation transitions (they lack the recurrent state); drop it or "
+                         f"pass --arch mlp")
 
 
 def _cmd_bench_train(args: argparse.Namespace) -> int:
@@ -388,6 +417,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--best-k", type=_positive_int, default=5, help="best policies kept (default: 5)")
     t.add_argument("--population-every", type=_positive_int, default=50,
                    help="episodes between population phases, G (default: 50)")
+    t.add_argument("--children", type=_positive_int, help="population runs: mutated children per phase, N "
+                   "(default: 5)")
+    t.add_argument("--mut-p", type=_share, metavar="P", help="population runs: probability that a weight is "
+                   "mutated (default: 0.2)")
+    t.add_argument("--mut-v", type=_non_negative_float, metavar="V", help="population runs: standard deviation "
+                   "of the Gaussian mutation (default: 0.15)")
+    t.add_argument("--tau", type=_share, help="per, peppo: share of the agent's weights the crossover keeps, "
+                   "theta <- tau theta + (1 - tau) theta_best; 1 turns the crossover off (default: 0.6)")
+    t.add_argument("--replay-share", type=_share, metavar="S", help="grainbow, per: share of the population's "
+                   "evaluation transitions that go into the replay; 0 keeps them out (default: 0.25)")
     t.add_argument("--workers", type=_positive_int, default=2, help="evaluation and verifier processes (default: 2)")
     t.add_argument("--no-verify", action="store_true", help="skip the shield index and report")
     t.add_argument("--verify-timeout", type=float, default=30.0, help="verification seconds per property "
@@ -623,13 +662,32 @@ def _non_negative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
+def _float(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+
+
+def _share(text: str) -> float:
+    """An argparse type: a probability or share in [0, 1]."""
+    value = _float(text, "a number in [0, 1], e.g. 0.25")
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} must lie in [0, 1]")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    value = _float(text, "a number, e.g. 0.15")
+    if not 0.0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} must be a finite number of at least 0")
+    return value
+
+
 def _collision_margin(text: str) -> float:
     from sim_fmu.scenario import ScenarioError, check_collision_margin
 
-    try:
-        margin = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a distance in metres, e.g. 0.3") from None
+    margin = _float(text, "a distance in metres, e.g. 0.3")
     try:
         return check_collision_margin(margin, "M")
     except ScenarioError as e:

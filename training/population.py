@@ -55,9 +55,21 @@ class PopulationConfig:
     workers: int = 2
     """Evaluation worker processes."""
     replay_share: float = 0.25
-    """Share of evaluation transitions that Rainbow adds to its replay."""
+    """Share of evaluation transitions that Rainbow adds to its replay (feed-forward only: the
+    recurrent replay would need the state, which evaluation does not record)."""
     scenario: str | Scenario = "evaluation"
     """Scenario whose fixed target tour gives the fitness (name, TOML path or loaded)."""
+
+    def __post_init__(self):
+        for name, least in (("every", 1), ("children", 1), ("workers", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+                raise ValueError(f"population {name} = {v!r} must be an integer of at least {least}")
+        for name in ("mut_p", "tau", "replay_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:  # also refuses NaN
+                raise ValueError(f"population {name} = {getattr(self, name)!r} must lie in [0, 1]")
+        if not 0.0 <= self.mut_v < float("inf"):
+            raise ValueError(f"population mut_v = {self.mut_v!r} must be a finite standard deviation of at least 0")
 
 
 def mutate(params: dict[str, torch.Tensor], p: float, scale: float, rng: np.random.Generator

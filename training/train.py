@@ -16,7 +16,7 @@ The output folder gets:
 * ``policy.shield`` and ``report/``: the shield index and verification report of
   ``policy.onnx`` for the shipped properties (``shield/properties/paper_*.toml``);
 * ``summary.json``: final success rate, episodes and wall-clock to 95 %, the population
-  phase's share of wall-clock, and the verification figures.
+  phase's share of wall-clock, the population's settings and the verification figures.
 """
 
 from __future__ import annotations
@@ -476,6 +476,13 @@ class Trainer:
                    "population_share": p.population_s / p.wall_s if p.wall_s > 0 else 0.0,
                    "best": [{"success_rate": s, "episode": e, "file": f"best/{n}"} for s, e, n in p.best],
                    "commit": self.commit}
+        if cfg.algo.blend is not None:
+            pop = cfg.population
+            summary["population"] = {"every": pop.every, "children": pop.children, "mut_p": pop.mut_p,
+                                     "mut_v": pop.mut_v, "blend": cfg.algo.blend.value,
+                                     "tau": pop.tau if cfg.algo.blend is Blend.CROSSOVER else None,
+                                     "replay_share": pop.replay_share if cfg.algo.value_based and cfg.arch is Arch.MLP
+                                     else None}
         teacher = getattr(self.agent, "teacher", None)
         if teacher is not None:
             summary["teacher"] = teacher.describe() | (

@@ -57,6 +57,33 @@ def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
     assert not (tmp_path / "margin").exists()
 
 
+def test_train_sets_the_population_and_resume_keeps_it(tmp_path):
+    out = tmp_path / "run"
+    args = ["train", "--algo", "per", "--arch", "mlp", "--episodes", "4", "--num-envs", "2", "--out", str(out),
+            "--no-verify", "--population-every", "2", "--workers", "1"]
+    cp = run(*args, "--children", "2", "--mut-p", "0.1", "--mut-v", "0.3", "--tau", "1", "--replay-share", "0")
+    assert cp.returncode == 0, cp.stderr
+    assert json.loads((out / "summary.json").read_text())["population"] == {
+        "every": 2, "children": 2, "mut_p": 0.1, "mut_v": 0.3, "blend": "crossover", "tau": 1.0, "replay_share": 0.0}
+    with open(out / "population.csv") as f:
+        assert all(len(row.split(",")[2].split()) == 2 for row in list(f)[1:])  # two children a phase
+    clash = run(*args, "--resume", "--tau", "0.6")
+    assert clash.returncode == 2 and f"--tau 0.6: the run in {out} started with 1" in clash.stderr
+    args[args.index("--episodes") + 1] = "6"
+    again = run(*args, "--resume", "--tau", "1")  # the same value, or none, continues
+    assert again.returncode == 0, again.stderr
+    assert "population.children=2" in again.stderr and json.loads((out / "summary.json").read_text())["episodes"] == 6
+    for extra, message in ((["--algo", "ppo", "--tau", "1"], "--tau acts on --algo per/peppo, not ppo"),
+                           (["--algo", "gppo", "--replay-share", "0"], "--replay-share acts on --algo grainbow/per"),
+                           (["--algo", "per", "--replay-share", "0"], "acts on the feed-forward network"),
+                           (["--algo", "per", "--tau", "1.5"], "argument --tau: 1.5 must lie in [0, 1]"),
+                           (["--algo", "per", "--mut-v", "-1"], "argument --mut-v: -1.0 must be a finite number"),
+                           (["--algo", "per", "--children", "0"], "argument --children: 0 must be at least 1")):
+        bad = run("train", "--out", str(tmp_path / "bad"), *extra)
+        assert bad.returncode == 2 and message in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+    assert not (tmp_path / "bad").exists()
+
+
 def test_bench_sim_prints_all_four_figures_and_the_ratio():
     out = run("bench", "sim", "--boats", "8", "--seconds", "0.05", "--rounds", "1")
     assert out.returncode == 0, out.stderr

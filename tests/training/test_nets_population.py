@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from training.nets import Arch, Body, QNet
-from training.population import crossover, load_params, mutate, policy_params
+from training.population import PopulationConfig, crossover, load_params, mutate, policy_params
 
 
 def test_sequence_mode_equals_stepping_with_resets():
@@ -60,3 +60,20 @@ def test_crossover_is_the_stated_average_and_loads_back():
         crossover(pa, pb, 1.5)
     with pytest.raises(ValueError, match="probability 2"):
         mutate(pa, 2, 0.1, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("every", 0, "every = 0 must be an integer of at least 1"),
+    ("children", 0, "children = 0 must be an integer of at least 1"),
+    ("children", 2.5, "children = 2.5 must be an integer"),
+    ("workers", True, "workers = True must be an integer"),
+    ("mut_p", 1.2, r"mut_p = 1.2 must lie in \[0, 1\]"),
+    ("tau", float("nan"), r"tau = nan must lie in \[0, 1\]"),
+    ("replay_share", -0.1, r"replay_share = -0.1 must lie in \[0, 1\]"),
+    ("mut_v", float("inf"), "mut_v = inf must be a finite standard deviation"),
+    ("mut_v", -0.15, "mut_v = -0.15 must be a finite standard deviation"),
+])
+def test_population_settings_are_checked_where_they_are_made(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        PopulationConfig(**{field: value})
+    PopulationConfig(tau=1.0, replay_share=0.0, mut_p=0.0, mut_v=0.0, children=1)  # the edges are valid

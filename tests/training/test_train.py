@@ -150,6 +150,27 @@ def test_population_phases_run_in_workers_and_are_logged(tmp_path, algo):
     assert 0.0 < s["population_share"] < 1.0
 
 
+def test_the_replay_share_decides_how_much_of_the_evaluation_goes_into_the_replay(tmp_path):
+    """PER's lift over Rainbow comes from these transitions (docs/training.md), so the
+    setting that keeps them out must keep them out."""
+    import torch
+
+    counts = {}
+    for share in (0.0, 1.0):
+        pop = PopulationConfig(every=4, children=2, workers=1, replay_share=share)
+        out = tmp_path / f"share{share:g}"
+        s = train(_cfg(Algo.PER, out, episodes=8, population=pop, rainbow=replace(SMALL_RAINBOW, buffer=50_000)))
+        replay = torch.load(out / "checkpoint.pt", weights_only=False)["agent"]["replay"]
+        counts[share] = (int(replay["count"]), s["steps"])
+        assert json.loads((out / "summary.json").read_text())["population"] == {
+            "every": 4, "children": 2, "mut_p": 0.2, "mut_v": 0.15, "blend": "crossover", "tau": 0.6,
+            "replay_share": share}
+    kept, steps = counts[0.0]
+    assert kept <= steps  # the training transitions alone
+    kept, steps = counts[1.0]
+    assert kept > 2 * steps  # and every evaluation transition besides (3 boats, a 12-target tour each)
+
+
 def _random_success_rate(episodes: int = 200) -> float:
     env = AquaticNavVectorEnv(8, "training")
     rng = np.random.default_rng(0)
