@@ -81,9 +81,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.student and args.algo != "distill":
         raise ValueError(f"--student applies to --algo distill, not {args.algo}; drop it (a {args.algo} run's "
                          f"action space follows from its algorithm)")
-    arch = args.arch or ("mlp" if args.algo == "distill" else "lstm")  # distill fits a feed-forward student
-    _check_population_options(args, arch)
-    cfg = TrainConfig(Algo(args.algo), Path(args.out), Arch(arch), args.seed, args.episodes, args.num_envs,
+    # distill fits a feed-forward student
+    algo, arch = Algo(args.algo), Arch(args.arch or ("mlp" if args.algo == "distill" else "lstm"))
+    _check_population_options(args, algo, arch)
+    cfg = TrainConfig(algo, Path(args.out), arch, args.seed, args.episodes, args.num_envs,
                       args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
                       args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
                       backend=_backend(args),
@@ -119,24 +120,29 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-POPULATION_OPTIONS = {"children": ("grainbow", "gppo", "per", "peppo"), "mut_p": ("grainbow", "gppo", "per", "peppo"),
-                      "mut_v": ("grainbow", "gppo", "per", "peppo"), "tau": ("per", "peppo"),
-                      "replay_share": ("grainbow", "per")}
-"""The population's settings that ``train`` takes from the command line, and the algorithms
-they act on (the crossover's tau on PER and PEPPO, whose winners are blended in; the replay
-share on the Rainbow-based ones, whose replay takes evaluation transitions)."""
+POPULATION_OPTIONS = ("children", "mut_p", "mut_v", "tau", "replay_share")
+"""The population's settings that ``train`` takes from the command line."""
 
 
-def _check_population_options(args: argparse.Namespace, arch: str) -> None:
-    for name, algos in POPULATION_OPTIONS.items():
-        if getattr(args, name) is not None and args.algo not in algos:
+def _check_population_options(args: argparse.Namespace, algo, arch) -> None:
+    """Refuses a population flag that would act on nothing: any of them without a population,
+    tau without a crossover (GDRL replaces), the replay share without a replay that takes
+    evaluation transitions."""
+    from training.population import Blend
+    from training.train import Algo
+
+    acts_on = {"tau": lambda a: a.blend is Blend.CROSSOVER,
+               "replay_share": lambda a: a.value_based and a.blend is not None}
+    for name in POPULATION_OPTIONS:
+        acts = acts_on.get(name, lambda a: a.blend is not None)
+        if getattr(args, name) is not None and not acts(algo):
             flag = "--" + name.replace("_", "-")
-            raise ValueError(f"{flag} acts on --algo {'/'.join(algos)}, not {args.algo}; drop it or pick one of "
-                             f"those")
-    if args.replay_share is not None and arch != "mlp":
-        raise ValueError(f"--replay-share acts on the feed-forward network (--arch mlp), not {arch}: the LSTM's "
-                         f"replay takes no evaluation transitions (they lack the recurrent state); drop it or "
-                         f"pass --arch mlp")
+            raise ValueError(f"{flag} acts on --algo {'/'.join(a.value for a in Algo if acts(a))}, not "
+                             f"{algo.value}; drop it or pick one of those")
+    if args.replay_share is not None and not algo.replays_evaluation(arch):
+        raise ValueError(f"--replay-share acts on the feed-forward network (--arch mlp), not {arch.value}: the "
+                         f"LSTM's replay takes no evaluation transitions (they lack the recurrent state); drop it "
+                         f"or pass --arch mlp")
 
 
 def _cmd_bench_train(args: argparse.Namespace) -> int:

@@ -76,6 +76,12 @@ class Algo(Enum):
         return {Algo.GRAINBOW: Blend.REPLACE, Algo.GPPO: Blend.REPLACE, Algo.PER: Blend.CROSSOVER,
                 Algo.PEPPO: Blend.CROSSOVER}.get(self)
 
+    def replays_evaluation(self, arch: Arch) -> bool:
+        """Whether a share of the population's evaluation transitions goes into the learner's
+        replay: a feed-forward Rainbow's (the recurrent replay would need the state, which the
+        evaluation does not record)."""
+        return self.value_based and self.blend is not None and arch is Arch.MLP
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -330,7 +336,7 @@ class Trainer:
         cfg, p = self.cfg, self.prog
         t0 = time.perf_counter()
         norm = None if cfg.algo.value_based else self.agent.obs_normaliser()
-        keep = cfg.algo.value_based and cfg.arch is Arch.MLP and cfg.population.replay_share > 0
+        keep = cfg.algo.replays_evaluation(cfg.arch) and cfg.population.replay_share > 0
         report, results = population_phase(self.agent.policy, evaluator, cfg.population, cfg.algo.blend, self.rng,
                                            cfg.seed + p.episodes, norm, keep_transitions=keep)
         if report.winner is not None:
@@ -477,11 +483,11 @@ class Trainer:
                    "best": [{"success_rate": s, "episode": e, "file": f"best/{n}"} for s, e, n in p.best],
                    "commit": self.commit}
         if cfg.algo.blend is not None:
-            pop = cfg.population
+            pop, blend = cfg.population, cfg.algo.blend
             summary["population"] = {"every": pop.every, "children": pop.children, "mut_p": pop.mut_p,
-                                     "mut_v": pop.mut_v, "blend": cfg.algo.blend.value,
-                                     "tau": pop.tau if cfg.algo.blend is Blend.CROSSOVER else None,
-                                     "replay_share": pop.replay_share if cfg.algo.value_based and cfg.arch is Arch.MLP
+                                     "mut_v": pop.mut_v, "blend": blend.value,
+                                     "tau": pop.tau if blend is Blend.CROSSOVER else None,
+                                     "replay_share": pop.replay_share if cfg.algo.replays_evaluation(cfg.arch)
                                      else None}
         teacher = getattr(self.agent, "teacher", None)
         if teacher is not None:
