@@ -48,6 +48,7 @@ from runtime.link import RuntimeLink, load_signing_key, mavlink
 from runtime.policy import Policy
 from sim_fmu.contract import BRAKE_POWERS, N_RAYS, LegBrake, build_observation, power_to_pwm, target_geometry
 from sim_fmu.geodesy import geodetic_to_ned
+from sim_fmu.sitl.link import whole_number
 
 MANUAL, HOLD = 0, 4
 
@@ -336,7 +337,14 @@ class Daemon:
                 self.t_lidar = t
                 self.t_sensor_arrival = time.perf_counter()
         elif kind == "PARAM_VALUE" and v and m.param_id == "MAV_GCS_SYSID":
-            self.paired = round(m.param_value) == self.cfg.sysid
+            gcs_sysid = whole_number(m.param_value, 1, 255)
+            if gcs_sysid is None:
+                self.link.counters.invalid_reading += 1
+                self.paired = False
+                self.log(f"refusing to drive: the vehicle reports MAV_GCS_SYSID = {m.param_value:g}, which is not "
+                         f"a system id (1-255); set MAV_GCS_SYSID={self.cfg.sysid} on the vehicle")
+                return
+            self.paired = gcs_sysid == self.cfg.sysid
             if not self.paired:
                 self.log(f"refusing to drive: the vehicle's MAV_GCS_SYSID is {m.param_value:g}, this daemon's "
                          f"system id is {self.cfg.sysid}; set MAV_GCS_SYSID={self.cfg.sysid} on the vehicle "

@@ -13,6 +13,7 @@ microsecond UNIX timestamp (the format MAVProxy writes and ``mavlogdump.py`` rea
 from __future__ import annotations
 
 import heapq
+import math
 import os
 import select
 import struct
@@ -51,6 +52,19 @@ class LinkStats:
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
+
+
+def whole_number(value: float, lo: int, hi: int) -> int | None:
+    """``value`` as an int when it is finite, integral and in ``[lo, hi]``; otherwise None.
+
+    MAVLink carries integers in float fields (COMMAND_LONG parameters, PARAM_VALUE); a peer
+    may put NaN, infinity or a fraction there, which ``int()`` or ``round()`` would raise on
+    or silently truncate.
+    """
+    v = float(value)
+    if not math.isfinite(v) or not v.is_integer() or not lo <= v <= hi:
+        return None
+    return int(v)
 
 
 def load_signing_key(path: str | Path) -> bytes:

@@ -32,7 +32,7 @@ import numpy as np
 
 from aquashield.files import write_atomic
 from sim_fmu.scenario import Faults, Scenario, StartMode, load_scenario
-from sim_fmu.sitl.link import Link, mavlink
+from sim_fmu.sitl.link import Link, mavlink, whole_number
 from sim_fmu.sitl.params import PARAMS, SPECS, ParamError, ParamStore
 from sim_fmu.sitl.vehicle import Mode, Vehicle, Waypoint
 
@@ -43,6 +43,8 @@ MAG_HORIZONTAL_MGAUSS = 200.0
 MAG_DOWN_MGAUSS = 400.0
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND = 129, 7
 VERSION = (0, 1, 0)
+UINT32_MAX = 2**32 - 1
+MAX_MSG_ID = 2**24 - 1  # MAVLink 2 message ids are 24-bit
 
 _DEFAULT_HZ = {"HEARTBEAT": 1, "SYS_STATUS": 1, "MISSION_CURRENT": 1, "ATTITUDE": 10, "SCALED_IMU": 10,
                "OBSTACLE_DISTANCE": 10, "SERVO_OUTPUT_RAW": 10, "VFR_HUD": 5, "HOME_POSITION": 0.2}
@@ -231,7 +233,12 @@ class Sitl:
                 self.statustext("Arming motors" if v.armed else "Disarming motors")
             self._ack(m, denied if reason else ok)
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
-            self._set_mode(m, int(m.param2))
+            mode = whole_number(m.param2, 0, UINT32_MAX)
+            if mode is None:
+                self.statustext(f"mode {m.param2:g} is not a mode number", mavlink.MAV_SEVERITY_WARNING)
+                self._ack(m, denied)
+                return
+            self._set_mode(m, mode)
         elif c == mavlink.MAV_CMD_MISSION_START:
             self._set_mode(m, Mode.AUTO)
         elif c == mavlink.MAV_CMD_DO_REPOSITION:
@@ -245,12 +252,20 @@ class Sitl:
             v.reposition(lat, lon)
             self._ack(m, ok)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            self._ack(m, ok if self._send_once(int(m.param1)) else unsupported)
+            msg_id = whole_number(m.param1, 0, MAX_MSG_ID)
+            if msg_id is None:
+                self._ack(m, denied)
+                return
+            self._ack(m, ok if self._send_once(msg_id) else unsupported)
         elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._send_once(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             self._ack(m, ok)
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            self._ack(m, ok if self._set_interval(int(m.param1), m.param2) else unsupported)
+            msg_id = whole_number(m.param1, 0, MAX_MSG_ID)
+            if msg_id is None or not math.isfinite(m.param2):
+                self._ack(m, denied)
+                return
+            self._ack(m, ok if self._set_interval(msg_id, m.param2) else unsupported)
         else:
             self.link.stats.unsupported += 1
             self._ack(m, unsupported)

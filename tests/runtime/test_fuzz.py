@@ -116,3 +116,23 @@ def test_valid_packets_do_get_through(daemon):
     for pkt in VALID[:4]:
         _feed(d, sock, port, pkt)
     assert d.link.counters.received == n + 4 and d.est.has_position and d.lidar is not None
+
+
+@pytest.mark.parametrize("value", [float("inf"), float("-inf"), float("nan"), 1e30, 7.5, 0.0])
+def test_a_pairing_parameter_that_is_no_system_id_refuses_to_drive(tmp_path, value):
+    port = free_udp_port()
+    d = Daemon(f"udpin:127.0.0.1:{port}", write_reference_policy(tmp_path / "r.onnx"), None, RuntimeConfig(),
+               mission=None, log_dir=None)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        pkt = mav.param_value_encode(b"MAV_GCS_SYSID", value, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0)
+        _feed(d, sock, port, bytes(pkt.pack(mav)))
+        assert d.paired is False
+        assert d.link.counters.invalid_reading == 1
+        pkt = mav.param_value_encode(b"MAV_GCS_SYSID", float(d.cfg.sysid), mavlink.MAV_PARAM_TYPE_REAL32, 1, 0)
+        _feed(d, sock, port, bytes(pkt.pack(mav)))
+        assert d.paired is True  # a valid answer afterwards pairs
+    finally:
+        sock.close()
+        d.close()

@@ -362,3 +362,24 @@ def test_manual_control_drives_the_paddles(sitl_factory):
         client.mav.manual_control_send(1, 0, 1000, 250, 0, 0)
         client.run_frames(1)
     assert run.sitl.vehicle.motors == pytest.approx([1.0, 0.25])
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, 2.5])
+def test_commands_with_non_integral_parameters_are_denied_and_survived(sitl_factory, value):
+    run, client = sitl_factory()
+    client.wait("HEARTBEAT")
+    mav = client.mav
+    for command, params in ((mavlink.MAV_CMD_DO_SET_MODE, (1, value)),
+                            (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (value, 1e5)),
+                            (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mavlink.MAVLINK_MSG_ID_ATTITUDE, value)),
+                            (mavlink.MAV_CMD_REQUEST_MESSAGE, (value, 0))):
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and params[1] == 2.5:
+            continue  # a fractional interval in microseconds is a valid interval
+        mav.command_long_send(1, 1, command, 0, *params, 0, 0, 0, 0, 0)
+        ack = client.wait("COMMAND_ACK", cond=lambda m, c=command: m.command == c)
+        assert ack.result == mavlink.MAV_RESULT_DENIED, (command, params)
+    assert run.sitl.vehicle.mode is Mode.MANUAL
+    client.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, int(Mode.HOLD), 0, 0, 0, 0, 0)
+    assert client.wait("COMMAND_ACK", cond=lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE).result == \
+        mavlink.MAV_RESULT_ACCEPTED  # and it still obeys a valid one
+    assert run.sitl.vehicle.mode is Mode.HOLD
