@@ -1,7 +1,10 @@
 """``aquashield``: one command line for the toolchain.
 
-Subcommands so far: ``fmu build``, ``fmu info``, ``train``, ``verify``,
-``bench sim|verify|index``, ``demo``. Later issues add ``sitl`` and ``run``.
+``fmu build|info``, ``train``, ``ship``, ``reshield``, ``evaluate``, ``verify``, ``sitl``, ``run``,
+``demo`` and ``bench sim|sitl|runtime|verify|index|backends|train``. Each subcommand parses
+its arguments into its job's typed configuration, by name; errors in what the user gave
+(a bad value, a missing file, a corrupt model) exit with status 2 and a message naming
+the value and the fix.
 """
 
 from __future__ import annotations
@@ -10,9 +13,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from aquashield.training.options import PAPER_ALGOS, SHIPPED_NAMES, Algo, Arch, Candidates, Student
+
 
 def _cmd_fmu_build(args: argparse.Namespace) -> int:
-    from sim_fmu.build import build_fmu
+    from aquashield.sim_fmu.build import build_fmu
 
     path = build_fmu(Path(args.out), args.boats)
     print(f"wrote {path}")
@@ -22,7 +27,7 @@ def _cmd_fmu_build(args: argparse.Namespace) -> int:
 def _cmd_fmu_info(args: argparse.Namespace) -> int:
     from fmpy import read_model_description
 
-    from sim_fmu.build import cached_fmu
+    from aquashield.sim_fmu.build import cached_fmu
 
     path = Path(args.fmu) if args.fmu else cached_fmu(args.boats)
     if not path.is_file():
@@ -52,7 +57,7 @@ def _cmd_fmu_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_sim(args: argparse.Namespace) -> int:
-    from sim_fmu.bench import run_bench
+    from aquashield.bench.sim import run_bench
 
     result = run_bench(args.boats, args.seconds, args.scenario, args.rounds)
     print(result.table())
@@ -60,12 +65,13 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    from shield.bab import Method
-    from shield.verify import VerifyConfig, main_verify
+    from aquashield.shield.bab import Method
+    from aquashield.shield.verify import VerifyConfig, main_verify
 
-    cfg = VerifyConfig(Path(args.model), Path(args.spec), args.timeout, args.workers, Method[args.method.upper()],
-                       args.max_depth, Path(args.index) if args.index else None,
-                       Path(args.report) if args.report else None, samples=args.samples,
+    cfg = VerifyConfig(model=Path(args.model), spec=Path(args.spec), timeout_s=args.timeout, workers=args.workers,
+                       method=Method[args.method.upper()], max_depth=args.max_depth,
+                       index=Path(args.index) if args.index else None,
+                       report=Path(args.report) if args.report else None, samples=args.samples,
                        state_horizon=args.state_horizon, backend=_backend(args))
     if cfg.timeout_s <= 0:
         raise ValueError(f"--timeout {cfg.timeout_s} must be positive (seconds per property)")
@@ -73,10 +79,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from training.distill import DistillConfig
-    from training.nets import Arch
-    from training.population import PopulationConfig
-    from training.train import Algo, TrainConfig, resume_settings, train
+    from aquashield.training.distill import DistillConfig
+    from aquashield.training.nets import Arch
+    from aquashield.training.population import PopulationConfig
+    from aquashield.training.train import Algo, TrainConfig, resume_settings, train
 
     if args.student and args.algo != "distill":
         raise ValueError(f"--student applies to --algo distill, not {args.algo}; drop it (a {args.algo} run's "
@@ -84,9 +90,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     # distill fits a feed-forward student
     algo, arch = Algo(args.algo), Arch(args.arch or ("mlp" if args.algo == "distill" else "lstm"))
     _check_population_options(args, algo, arch)
-    cfg = TrainConfig(algo, Path(args.out), arch, args.seed, args.episodes, args.num_envs,
-                      args.scenario, args.checkpoint_every, args.best_k, not args.no_verify, args.verify_timeout,
-                      args.workers, args.resume, progress=sys.stderr.isatty() or args.progress,
+    cfg = TrainConfig(algo=algo, out=Path(args.out), arch=arch, seed=args.seed, episodes=args.episodes,
+                      num_envs=args.num_envs, scenario=args.scenario, checkpoint_every=args.checkpoint_every,
+                      best_k=args.best_k, verify=not args.no_verify, verify_timeout_s=args.verify_timeout,
+                      workers=args.workers, resume=args.resume, progress=sys.stderr.isatty() or args.progress,
                       backend=_backend(args),
                       population=PopulationConfig(every=args.population_every, workers=args.workers,
                                                   **{k: getattr(args, k) for k in POPULATION_OPTIONS
@@ -128,8 +135,8 @@ def _check_population_options(args: argparse.Namespace, algo, arch) -> None:
     """Refuses a population flag that would act on nothing: any of them without a population,
     tau without a crossover (GDRL replaces), the replay share without a replay that takes
     evaluation transitions."""
-    from training.population import Blend
-    from training.train import Algo
+    from aquashield.training.population import Blend
+    from aquashield.training.train import Algo
 
     acts_on = {"tau": lambda a: a.blend is Blend.CROSSOVER,
                "replay_share": lambda a: a.value_based and a.blend is not None}
@@ -146,21 +153,24 @@ def _check_population_options(args: argparse.Namespace, algo, arch) -> None:
 
 
 def _cmd_bench_train(args: argparse.Namespace) -> int:
-    from training.bench_train import BenchTrainConfig, run
+    from aquashield.bench.train import BenchTrainConfig, run
 
     algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
-    cfg = BenchTrainConfig(Path(args.out), args.seeds, args.episodes, algos, args.arch, args.jobs, args.verify_timeout,
-                           not args.no_verify, _backend(args))
+    cfg = BenchTrainConfig(out=Path(args.out), seeds=args.seeds, episodes=args.episodes, algos=algos, arch=args.arch,
+                           jobs=args.jobs, verify_timeout_s=args.verify_timeout, verify=not args.no_verify,
+                           backend=_backend(args))
     print(run(cfg, progress=sys.stderr.isatty(), summary_only=args.summary_only))
     print(f"curves: {cfg.out / 'curves.png'}; table: {cfg.out / 'table.md'}")
     return 0
 
 
 def _cmd_ship(args: argparse.Namespace) -> int:
-    from training.ship import ShipConfig, ship
+    from aquashield.training.ship import ShipConfig, ship
 
-    cfg = ShipConfig([Path(r) for r in args.runs], args.name, Path(args.dest), args.eval_episodes,
-                     args.test_episodes, args.seed, args.run_by, args.candidates, args.verify_timeout, args.workers)
+    cfg = ShipConfig(runs=[Path(r) for r in args.runs], name=args.name, dest=Path(args.dest),
+                     eval_episodes=args.eval_episodes, test_episodes=args.test_episodes, seed=args.seed,
+                     run_by=args.run_by, candidates=args.candidates, verify_timeout_s=args.verify_timeout,
+                     workers=args.workers)
     prov = ship(cfg)
     t, s = prov["test_scenario_targets_unshielded_env"], prov["test_scenario_targets_shielded_env"]
     print(f"shipped {prov['model']} ({prov['algorithm']} seed {prov['seed']}) as {cfg.dest / cfg.name}.onnx: "
@@ -172,10 +182,11 @@ def _cmd_ship(args: argparse.Namespace) -> int:
 
 
 def _cmd_reshield(args: argparse.Namespace) -> int:
-    from training.ship import ReshieldConfig, reshield
+    from aquashield.training.ship import ReshieldConfig, reshield
 
-    cfg = ReshieldConfig(args.name, args.why, Path(args.dest), args.test_episodes, args.seed, args.verify_timeout,
-                         args.workers, args.scenario)
+    cfg = ReshieldConfig(name=args.name, why=args.why, dest=Path(args.dest), test_episodes=args.test_episodes,
+                         seed=args.seed, verify_timeout_s=args.verify_timeout, workers=args.workers,
+                         scenario=args.scenario)
     prov = reshield(cfg)
     s = prov["test_scenario_targets_shielded_env"]
     print(f"{cfg.dest / cfg.name}.shield rebuilt for {prov['reshielded']['properties']}: "
@@ -186,12 +197,12 @@ def _cmd_reshield(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from aquashield.evaluate import evaluate_policy
-    from sim_fmu.contract import LEG_BRAKE
+    from aquashield.core.contract import LEG_BRAKE
+    from aquashield.sim_fmu.evaluate import evaluate_policy
 
     if args.shield:  # a wrong or damaged index is refused before the unshielded run, not after it
-        from runtime.policy import Policy
-        from shield.index import load_index
+        from aquashield.core.index import load_index
+        from aquashield.runtime.policy import Policy
 
         load_index(args.shield, Policy(args.policy).sha256)
     runs = [("unshielded", None)] + ([("shielded", args.shield)] if args.shield else [])
@@ -213,22 +224,22 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_sitl(args: argparse.Namespace) -> int:
-    from sim_fmu.sitl.bench import run_sitl_bench
+    from aquashield.bench.sitl import run_sitl_bench
 
     print(run_sitl_bench(args.seconds, args.scenario).table())
     return 0
 
 
 def _cmd_bench_runtime(args: argparse.Namespace) -> int:
-    from runtime.bench import run_runtime_bench, table
+    from aquashield.bench.runtime import run_runtime_bench, table
 
     print(table(run_runtime_bench(args.cycles, args.verify_timeout, Path(args.policy) if args.policy else None)))
     return 0
 
 
 def _cmd_bench_verify(args: argparse.Namespace) -> int:
-    from shield.bab import Method
-    from shield.bench_verify import run
+    from aquashield.bench.verify import run
+    from aquashield.shield.bab import Method
 
     methods = tuple(Method[m.upper()] for m in args.methods.split(","))
     print(run(args.timeout, args.workers, tuple(args.suites.split(",")), methods))
@@ -236,7 +247,7 @@ def _cmd_bench_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_backends(args: argparse.Namespace) -> int:
-    from shield.bench_backends import POLICY, run
+    from aquashield.bench.backends import POLICY, run
 
     policy = Path(args.policy) if args.policy else POLICY
     print(run(args.max_depth, args.rounds, args.workers, policy=policy, prop=args.property, address=args.ray_address))
@@ -244,14 +255,14 @@ def _cmd_bench_backends(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_index(args: argparse.Namespace) -> int:
-    from shield.bench_index import run
+    from aquashield.bench.index import run
 
     print(run(args.queries))
     return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from runtime.daemon import RuntimeConfig, run_daemon
+    from aquashield.runtime.daemon import RuntimeConfig, run_daemon
 
     cfg = RuntimeConfig.load(args.config, sysid=args.sysid)
     s = run_daemon(args.mavlink, args.policy, args.shield, cfg, mission=args.mission, signing_key=args.signing_key,
@@ -260,19 +271,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if not s["failsafe_events"] or s["control_cycles"] else 1
 
 
-def _cmd_tour(args: argparse.Namespace) -> int:
-    from sim_fmu.demo import run_demo
-
-    summary = run_demo(args.out, args.scenario, args.episodes, args.seed, progress=not args.quiet)
-    print(summary.text())
-    return 0
-
-
 def _cmd_demo(args: argparse.Namespace) -> int:
     from aquashield.demo import DemoConfig, run_demo
 
-    s = run_demo(DemoConfig(args.policy, args.scenario, not args.no_shield, Path(args.out), args.seed,
-                            args.max_minutes, args.targets))
+    s = run_demo(DemoConfig(policy=args.policy, scenario=args.scenario, shield=not args.no_shield, out=Path(args.out),
+                            seed=args.seed, max_minutes=args.max_minutes, targets=args.targets))
     print(s.text())
     print(f"report: {s.out}/report.md, trajectory: {s.out}/trajectory.png")
     return 0
@@ -299,10 +302,10 @@ def _param(text: str) -> tuple[str, float]:
 def _cmd_sitl(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from sim_fmu.scenario import load_scenario
-    from sim_fmu.sitl.link import load_signing_key
-    from sim_fmu.sitl.params import ParamError
-    from sim_fmu.sitl.server import SitlConfig, run_sitl
+    from aquashield.core.mavlink import load_signing_key
+    from aquashield.sim_fmu.scenario import load_scenario
+    from aquashield.sim_fmu.sitl.params import ParamError
+    from aquashield.sim_fmu.sitl.server import SitlConfig, run_sitl
 
     scenario = load_scenario(args.scenario)
     f = scenario.faults
@@ -315,7 +318,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     if args.gps_bias is not None:
         changes["gps_bias_north_m"], changes["gps_bias_east_m"] = args.gps_bias
     if args.ardupilot_json:
-        from sim_fmu.sitl.json_backend import JsonBackendConfig, run_json_backend
+        from aquashield.sim_fmu.sitl.json_backend import JsonBackendConfig, run_json_backend
 
         run_json_backend(JsonBackendConfig(scenario, args.json_port, args.seed, args.duration))
         return 0
@@ -336,7 +339,21 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aquashield", description="Safe deployment of deep-RL policies on aquatic drones.")
     sub = p.add_subparsers(dest="command", required=True)
+    _add_fmu(sub)
+    _add_bench(sub)
+    _add_train(sub)
+    _add_ship(sub)
+    _add_reshield(sub)
+    _add_evaluate(sub)
+    _add_verify(sub)
+    _add_sitl(sub)
+    _add_run(sub)
+    _add_demo(sub)
+    return p
 
+
+def _add_fmu(sub) -> None:
+    """``fmu build`` and ``fmu info``."""
     fmu = sub.add_parser("fmu", help="build and inspect the AquaDrone FMU")
     fsub = fmu.add_subparsers(dest="fmu_command", required=True)
     b = fsub.add_parser("build", help="write AquaDrone.fmu (FMI 2.0 Co-Simulation) for other FMI tools")
@@ -348,6 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--boats", type=_positive_int, default=1, help="boats of the cached build (default: 1)")
     i.set_defaults(func=_cmd_fmu_info)
 
+
+def _add_bench(sub) -> None:
+    """``bench``: the benchmarks, each printing its figures."""
     bench = sub.add_parser("bench", help="benchmarks that print their figures")
     bsub = bench.add_subparsers(dest="bench_command", required=True)
     s = bsub.add_parser("sim", help="simulation throughput: C harness, Python fast path, vector env")
@@ -367,8 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--out", default="bench_train", help="output folder (default: bench_train)")
     bt.add_argument("--seeds", type=seed_list, default="0,1,2", help="comma-separated seeds (default: 0,1,2)")
     bt.add_argument("--episodes", type=_positive_int, default=2000, help="episode budget per run (default: 2000)")
-    bt.add_argument("--algos", default="rainbow,grainbow,per,ppo,gppo,peppo", help="comma-separated algorithms")
-    bt.add_argument("--arch", choices=["lstm", "mlp"], default="mlp", help="network of every run (default: mlp)")
+    bt.add_argument("--algos", default=",".join(a.value for a in PAPER_ALGOS), help="comma-separated algorithms")
+    bt.add_argument("--arch", choices=[a.value for a in Arch], default="mlp", help="network of every run (default mlp)")
     bt.add_argument("--jobs", type=_positive_int, default=2, help="runs at a time (default: 2)")
     bt.add_argument("--verify-timeout", type=float, default=20.0, help="verification seconds per property")
     bt.add_argument("--summary-only", action="store_true", help="summarise the finished runs in --out, train nothing")
@@ -397,13 +417,16 @@ def build_parser() -> argparse.ArgumentParser:
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)
 
+
+def _add_train(sub) -> None:
+    """``train``."""
     t = sub.add_parser("train", help="train a policy; write ONNX, checkpoints, metrics and the shield index",
                        description="Epoch = episode; success rate = share of the last 100 episodes that reached "
                                    "the target. Ctrl-C and --resume continue from the last checkpoint.")
-    t.add_argument("--algo", required=True, choices=["rainbow", "ppo", "grainbow", "gppo", "per", "peppo", "distill"],
+    t.add_argument("--algo", required=True, choices=[a.value for a in Algo],
                    help="rainbow/ppo, their GDRL variants grainbow/gppo, or the population-enhanced per/peppo; "
                         "distill: a feed-forward policy fitted to --teacher's actions by DAgger (--student)")
-    t.add_argument("--arch", choices=["lstm", "mlp"],
+    t.add_argument("--arch", choices=[a.value for a in Arch],
                    help="lstm: 64 ReLU, LSTM 32, 64 ReLU (the paper); mlp: 2 x 64 ReLU (default: lstm; mlp for "
                         "distill, which fits only a feed-forward student)")
     t.add_argument("--seed", type=_non_negative_int, default=0, help="seed of weights and targets (default: 0)")
@@ -440,22 +463,23 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--teacher", metavar="ONNX", help="ppo, gppo, peppo: a trained discrete policy (policy.onnx "
                    "of a per run, or policies/teacher/discrete.onnx) whose motor commands the learner is pulled "
                    "towards on the states it visits (kickstarting); distill: the policy to distil (required)")
-    t.add_argument("--student", choices=["continuous", "discrete"],
+    t.add_argument("--student", choices=[s.value for s in Student],
                    help="distill: the student's action space, motor powers or the 7 steering actions; its labels "
                         "and its loss obey that space's shipped properties (default: continuous)")
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
     _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)
 
+
+def _add_ship(sub) -> None:
+    """``ship``."""
     sh = sub.add_parser("ship", help="choose the best of several training runs and install it as a shipped policy",
                         description="Each run's best-k models (or its policy.onnx alone) fly the evaluation "
                                     "scenario's targets; the one that reaches most (ties: higher training success) "
                                     "is verified if it is not the run's verified policy.onnx, sails the unseen test "
                                     "scenario and is installed with its shield index, report and provenance.")
     sh.add_argument("runs", nargs="+", help="finished, verified `aquashield train` output folders")
-    from training.ship import CANDIDATES, NAMES
-
-    sh.add_argument("--name", required=True, choices=NAMES, help="which shipped policy to replace")
+    sh.add_argument("--name", required=True, choices=SHIPPED_NAMES, help="which shipped policy to replace")
     sh.add_argument("--dest", default="policies", help="policy folder (default: policies)")
     sh.add_argument("--eval-episodes", type=_positive_int, default=36,
                     help="evaluation-scenario episodes per candidate model (default: 36)")
@@ -463,7 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="test-scenario episodes, flown unshielded and shielded (default: 300)")
     sh.add_argument("--seed", type=_non_negative_int, default=0, help="seed of both evaluations (default: 0)")
     sh.add_argument("--run-by", help="the command that trained the runs (a benchmark), for the provenance")
-    sh.add_argument("--candidates", choices=CANDIDATES, default="best-k",
+    sh.add_argument("--candidates", choices=[c.value for c in Candidates], default="best-k",
                     help="best-k: every model in each run's best/ and its policy.onnx compete (default); "
                          "policy: each run's policy.onnx alone; ensemble: all of them together, one feed-forward "
                          "model whose output is the mean of theirs, verified as one")
@@ -472,13 +496,16 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")
     sh.set_defaults(func=_cmd_ship)
 
+
+def _add_reshield(sub) -> None:
+    """``reshield``."""
     rs = sub.add_parser("reshield", help="verify a shipped policy again against the current properties and rebuild "
                                          "its shield index",
                         description="The installed model is verified against its family's property file as it is "
                                     "now, flies the unseen test scenario again unshielded and behind the new index, "
                                     "and its index, report and provenance are replaced (the records they replace "
                                     "are kept in the provenance under reshielded.before). The model is unchanged.")
-    rs.add_argument("--name", required=True, choices=NAMES, help="which shipped policy")
+    rs.add_argument("--name", required=True, choices=SHIPPED_NAMES, help="which shipped policy")
     rs.add_argument("--why", required=True, help="why the index is rebuilt, for the provenance")
     rs.add_argument("--dest", default="policies", help="policy folder (default: policies)")
     rs.add_argument("--test-episodes", type=_positive_int, default=300,
@@ -491,6 +518,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default: training)")
     rs.set_defaults(func=_cmd_reshield)
 
+
+def _add_evaluate(sub) -> None:
+    """``evaluate``."""
     ev = sub.add_parser("evaluate", help="targets reached by an ONNX policy on a scenario, unshielded and shielded",
                         description="The policy flies the scenario's environment through the runtime's Policy, as "
                                     "the shipped policies' provenance measures it. With --shield a second mission "
@@ -502,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scenario", default="test", help="scenario name or TOML (default: test, the unseen one)")
     ev.add_argument("--episodes", type=_positive_int, default=300, help="episodes (default: 300)")
     ev.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes (default: 0)")
-    from runtime.guard import CONTINUOUS_REPAIRS, REPAIRS  # numpy and the index reader: light imports
+    from aquashield.runtime.guard import CONTINUOUS_REPAIRS, REPAIRS  # numpy and the index reader: light imports
 
     ev.add_argument("--shield-repair", choices=REPAIRS, default="nearest",
                     help="how the shield replaces a discrete policy's forbidden action: nearest, the allowed action "
@@ -517,6 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(the runtime's leg_brake_angle_deg; on by default, as the daemon flies)")
     ev.set_defaults(func=_cmd_evaluate)
 
+
+def _add_verify(sub) -> None:
+    """``verify``."""
     v = sub.add_parser("verify", help="prove or refute properties of an ONNX policy; write the shield index",
                        description="Exit codes: 0 holds, 1 violated, 3 unknown, 2 error.")
     v.add_argument("model", help="ONNX model")
@@ -537,6 +570,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_backend(v, "the batches of sub-boxes are Ray tasks")
     v.set_defaults(func=_cmd_verify)
 
+
+def _add_sitl(sub) -> None:
+    """``sitl``."""
     st = sub.add_parser("sitl", help="serve the FMU boat as a MAVLink 2 vehicle (ArduPilot Rover boat conventions)",
                         description="Software in the loop: the FMU boat behind MAVLink 2 (ardupilotmega dialect), "
                         "as an ArduPilot Rover boat with skid steering (RC1 left, RC3 right paddle).")
@@ -573,6 +609,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json-port", type=int, default=9002, help="UDP port of the JSON backend (default: 9002)")
     st.set_defaults(func=_cmd_sitl)
 
+
+def _add_run(sub) -> None:
+    """``run``."""
     r = sub.add_parser("run", help="the onboard daemon: MAVLink sensors in, shielded ONNX policy, motor commands out",
                        description="Runs until SIGINT/SIGTERM (or --duration). Identifies as a companion computer; "
                        "the vehicle's MAV_GCS_SYSID must equal --sysid for its RC overrides to be acted on.")
@@ -592,14 +631,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--exit-when-done", action="store_true", help="stop when the last target is reached")
     r.set_defaults(func=_cmd_run)
 
-    d = sub.add_parser("tour", help="SITL-free: the baseline planner tours a scenario; trajectory plot")
-    d.add_argument("--scenario", default="evaluation", help="scenario name or TOML path (default: evaluation)")
-    d.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default: one tour of the targets)")
-    d.add_argument("--seed", type=int, default=0, help="seed of the run (default: 0)")
-    d.add_argument("--out", default="tour_output", help="output folder (default: tour_output)")
-    d.add_argument("--quiet", action="store_true", help="no progress bar")
-    d.set_defaults(func=_cmd_tour)
 
+def _add_demo(sub) -> None:
+    """``demo``."""
     d = sub.add_parser("demo", help="the main job: a shielded mission in SITL over MAVLink (SITL and daemon processes)",
                        description="Starts the SITL and the onboard daemon as processes on loopback, uploads the "
                        "scenario's targets with the mission protocol, sails them behind the shield and writes a "
@@ -614,11 +648,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--targets", type=_positive_int, default=10,
                    help="mission length when the scenario draws random targets (default: 10)")
     d.set_defaults(func=_cmd_demo)
-    return p
 
 
 def _add_backend(p: argparse.ArgumentParser, ray_help: str) -> None:
-    from aquashield.backend import KINDS
+    from aquashield.core.backend import KINDS
 
     p.add_argument("--backend", choices=KINDS, default="local",
                    help=f"local: processes on this machine (default); ray: {ray_help} "
@@ -629,11 +662,11 @@ def _add_backend(p: argparse.ArgumentParser, ray_help: str) -> None:
 
 def _backend(args: argparse.Namespace):
     """The chosen backend, connected now when it is Ray: a wrong address fails before the job starts."""
-    from aquashield.backend import Backend
+    from aquashield.core.backend import Backend
 
     backend = Backend(args.backend, args.ray_address)
     if backend.is_ray:
-        from aquashield.distributed import ensure_ray
+        from aquashield.core.backend import ensure_ray
 
         ensure_ray(backend.address)
     return backend
@@ -691,7 +724,7 @@ def _non_negative_float(text: str) -> float:
 
 
 def _collision_margin(text: str) -> float:
-    from sim_fmu.scenario import ScenarioError, check_collision_margin
+    from aquashield.sim_fmu.scenario import ScenarioError, check_collision_margin
 
     margin = _float(text, "a distance in metres, e.g. 0.3")
     try:

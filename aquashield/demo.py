@@ -27,10 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from aquashield.files import write_atomic
-from sim_fmu.contract import LEG_BRAKE
+from aquashield import policies
+from aquashield.core.contract import LEG_BRAKE
+from aquashield.core.files import write_atomic
+from aquashield.shield.spec import PROPERTY_DIR
 
-POLICIES = Path(__file__).resolve().parents[1] / "policies"
+POLICIES = policies.DIR
 COMPANION_SYSID = 245
 
 
@@ -91,15 +93,15 @@ def _resolve_policy(cfg: DemoConfig, out: Path) -> tuple[Path, Path | None, dict
         prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
         return onnx_path, index if index.exists() else None, prov
     if cfg.policy == "reference":
-        from runtime.reference_policy import write_reference_policy
-        from sim_fmu.scenario import load_scenario
+        from aquashield.policies.reference import write_reference_policy
+        from aquashield.sim_fmu.scenario import load_scenario
 
         sc = load_scenario(cfg.scenario)
         onnx_path = write_reference_policy(out / "reference.onnx", True, distance_max_m=sc.distance_normaliser_m)
         if not cfg.shield:
             return onnx_path, None, {"algorithm": "reference (hand-written)"}
         index = out / "reference.shield"
-        props = Path(__file__).resolve().parents[1] / "shield" / "properties" / "paper_discrete.toml"
+        props = PROPERTY_DIR / "paper_discrete.toml"
         subprocess.run([sys.executable, "-m", "aquashield.cli", "verify", str(onnx_path), str(props), "--index",
                         str(index), "--timeout", "10", "--samples", "0"], check=False, stdout=subprocess.DEVNULL,
                        stderr=subprocess.DEVNULL)
@@ -216,8 +218,8 @@ def _stop(p: subprocess.Popen | None) -> None:
 
 def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dict, summary: DemoSummary,
                      provenance: dict, policy_path: Path, index: Path | None) -> None:
-    from sim_fmu.geodesy import geodetic_to_ned
-    from sim_fmu.plot import plot_shielded_path
+    from aquashield.core.geodesy import geodetic_to_ned
+    from aquashield.sim_fmu.plot import plot_shielded_path
 
     rows = [json.loads(x) for x in (out / "runtime" / "decisions.jsonl").read_text().splitlines() if x.strip()]
     o = scenario.sensors
@@ -308,10 +310,13 @@ def provenance_markdown(provenance: dict) -> list[str]:
 
 
 def run_demo(cfg: DemoConfig) -> DemoSummary:
-    from sim_fmu.geodesy import ned_to_geodetic
-    from sim_fmu.scenario import load_scenario
-    from sim_fmu.sitl.link import free_udp_port
+    from aquashield.core.geodesy import ned_to_geodetic
+    from aquashield.core.mavlink import free_udp_port
+    from aquashield.sim_fmu.scenario import load_scenario
 
+    scenario = load_scenario(cfg.scenario)  # a bad scenario or policy is refused before anything is written
+    if cfg.policy not in ("discrete", "continuous", "reference") and not Path(cfg.policy).exists():
+        raise DemoError(f"--policy {cfg.policy}: no such file; use discrete, continuous, reference or an ONNX path")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     import shutil
@@ -319,7 +324,6 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
     shutil.rmtree(out / "runtime", ignore_errors=True)  # the daemon appends to its logs; a demo starts afresh
     for stale in ("summary.json", "sitl_status.json", "trajectory.png", "report.md"):
         (out / stale).unlink(missing_ok=True)
-    scenario = load_scenario(cfg.scenario)
     policy_path, index, provenance = _resolve_policy(cfg, out)
     if not cfg.shield:
         index = None

@@ -9,12 +9,12 @@ lock-step SITL, answered after the cycle's motor command):
    alive, the filter initialised, no missed-deadline streak. Unhealthy: motors to zero
    (trim PWM), HOLD requested once, reason logged; control resumes (MANUAL requested) only
    after ``resume_after`` healthy cycles;
-3. build the observation with the contract's own code (``sim_fmu.contract``) from the
+3. build the observation with the contract's own code (``aquashield.core.contract``) from the
    filtered pose, the target and the latest lidar scan; its uncertainty box from the
    filter's covariance;
 4. run the policy; let the shield replace a forbidden action. A new target more than
    ``leg_brake_angle_deg`` off the bow is preceded by the leg brake
-   (:class:`~sim_fmu.contract.LegBrake`, as ArduPilot Rover stops before a pivot turn):
+   (:class:`~aquashield.core.contract.LegBrake`, as ArduPilot Rover stops before a pivot turn):
    both motors astern until the filtered forward speed is down to
    ``leg_brake_stop_speed_mps``, the policy idle meanwhile;
 5. send RC_CHANNELS_OVERRIDE (RC1 left, RC3 right paddle; PWM table in the config) and
@@ -35,20 +35,20 @@ import os
 import signal
 import sys
 import time
-import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from aquashield.files import write_atomic
-from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
-from runtime.guard import CONTINUOUS_REPAIRS, REPAIRS, ShieldGuard
-from runtime.link import RuntimeLink, load_signing_key, mavlink
-from runtime.policy import Policy
-from sim_fmu.contract import BRAKE_POWERS, N_RAYS, LegBrake, build_observation, power_to_pwm, target_geometry
-from sim_fmu.geodesy import geodetic_to_ned
-from sim_fmu.sitl.link import whole_number
+from aquashield.core.config import bounded, build, load, read_table
+from aquashield.core.contract import BRAKE_POWERS, N_RAYS, LegBrake, build_observation, power_to_pwm, target_geometry
+from aquashield.core.files import write_atomic
+from aquashield.core.geodesy import geodetic_to_ned
+from aquashield.core.mavlink import load_signing_key, mavlink, whole_number
+from aquashield.runtime.estimator import EstimatorConfig, StateEstimator, observation_box
+from aquashield.runtime.guard import ContinuousRepair, Repair, ShieldGuard
+from aquashield.runtime.link import RuntimeLink
+from aquashield.runtime.policy import Policy
 
 MANUAL, HOLD = 0, 4
 
@@ -66,132 +66,93 @@ def rss_mb(pid: int | str = "self") -> float:
 
 @dataclass(frozen=True)
 class RuntimeConfig:
-    """Daemon settings; ``--config FILE`` (TOML, keys as below) overrides the defaults."""
+    """Daemon settings; ``--config FILE`` (TOML or JSON, keys as below) overrides the defaults."""
 
-    sysid: int = 245
+    sysid: int = bounded(245, ge=1, le=255)
     """This computer's MAVLink system id; the vehicle's MAV_GCS_SYSID must equal it."""
-    vehicle_sysid: int = 1
+    vehicle_sysid: int = bounded(1, ge=1, le=255)
     """The autopilot's system id."""
-    gcs_sysids: tuple[int, ...] = (255,)
+    gcs_sysids: tuple[int, ...] = bounded((255,), ge=1, le=255)
     """Ground stations whose target commands are accepted."""
-    period_s: float = 0.1
+    period_s: float = bounded(0.1, gt=0.0, le=10.0)
     """Control period (10 Hz)."""
-    deadline_s: float = 0.1
+    deadline_s: float = bounded(0.1, gt=0.0, le=10.0)
     """A cycle longer than this is a missed deadline."""
-    miss_streak: int = 3
+    miss_streak: int = bounded(3, ge=1)
     """Consecutive missed deadlines that trigger the failsafe."""
-    gps_max_age_s: float = 1.0
-    compass_max_age_s: float = 0.5
-    lidar_max_age_s: float = 0.5
-    heartbeat_timeout_s: float = 3.0
-    resume_after: int = 5
+    gps_max_age_s: float = bounded(1.0, gt=0.0)
+    compass_max_age_s: float = bounded(0.5, gt=0.0)
+    lidar_max_age_s: float = bounded(0.5, gt=0.0)
+    heartbeat_timeout_s: float = bounded(3.0, gt=0.0)
+    resume_after: int = bounded(5, ge=0)
     """Healthy cycles before control resumes after a failsafe."""
-    target_radius_m: float = 1.0
+    target_radius_m: float = bounded(1.0, gt=0.0)
     """A target counts as reached within this distance of the filtered position."""
-    pwm_min: int = 1100
-    pwm_trim: int = 1500
-    pwm_max: int = 1900
+    pwm_min: int = bounded(1100, ge=800, le=2200)
+    pwm_trim: int = bounded(1500, ge=800, le=2200)
+    pwm_max: int = bounded(1900, ge=800, le=2200)
     """Motor power -1 / 0 / +1 maps to these PWM values on RC1 (left) and RC3 (right)."""
-    lidar_range_m: float | None = None
+    lidar_range_m: float | None = bounded(None, gt=0.0)
     """Lidar normaliser; None = the policy's metadata (``aquashield.observation``), else 10 m."""
-    distance_max_m: float | None = None
+    distance_max_m: float | None = bounded(None, gt=0.0)
     """Target distance normaliser; None = the policy's metadata, else 70.7 m (50 m arena diagonal)."""
-    lidar_halfwidth: float = 0.0
+    lidar_halfwidth: float = bounded(0.0, ge=0.0, le=1.0)
     """Uncertainty of each normalised lidar entry in the shield's box."""
-    shield_repair: str = "nearest"
-    """How the shield replaces a discrete policy's forbidden action (``runtime.guard.REPAIRS``):
+    shield_repair: Repair = Repair.NEAREST
+    """How the shield replaces a discrete policy's forbidden action (:class:`aquashield.runtime.guard.Repair`):
     ``nearest`` the allowed action of nearest motor command, ``best-q`` the one of highest Q."""
-    shield_repair_continuous: str = "ahead"
+    shield_repair_continuous: ContinuousRepair = ContinuousRepair.AHEAD
     """How the shield replaces a continuous policy's forbidden command
-    (``runtime.guard.CONTINUOUS_REPAIRS``): ``ahead`` the nearest obeying command moved ahead
+    (:class:`aquashield.runtime.guard.ContinuousRepair`): ``ahead`` the nearest obeying command moved ahead
     to the policy's forward power, ``nearest`` the nearest obeying command alone."""
-    leg_brake_angle_deg: float = 60.0
+    leg_brake_angle_deg: float = bounded(60.0, ge=0.0, le=180.0)
     """Brake before a new target more than this far off the bow (degrees; 180 = never): both
     motors astern until the forward speed is down to ``leg_brake_stop_speed_mps`` or
-    ``leg_brake_max_s`` has passed (:class:`sim_fmu.contract.LegBrake`; ArduPilot Rover's
+    ``leg_brake_max_s`` has passed (:class:`aquashield.core.contract.LegBrake`; ArduPilot Rover's
     ``WP_PIVOT_ANGLE`` has the same default)."""
-    leg_brake_stop_speed_mps: float = 0.3
-    leg_brake_max_s: float = 3.0
+    leg_brake_stop_speed_mps: float = bounded(0.3, ge=0.0)
+    leg_brake_max_s: float = bounded(3.0, ge=0.0)
     check_pairing: bool = True
     """Read MAV_GCS_SYSID at start-up and refuse to drive when it is not ``sysid``."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
+    def __post_init__(self) -> None:
+        if not self.pwm_min < self.pwm_trim < self.pwm_max:
+            raise ValueError(f"the PWM table pwm_min = {self.pwm_min} < pwm_trim = {self.pwm_trim} < "
+                             f"pwm_max = {self.pwm_max} must increase")
+
     @staticmethod
     def load(path: str | Path | None, **overrides) -> RuntimeConfig:
-        data: dict = {}
-        if path is not None:
-            path = Path(path)
-            try:
-                data = tomllib.loads(path.read_text())
-            except FileNotFoundError:
-                raise ValueError(f"config file {path} does not exist") from None
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"{path}: not valid TOML ({e})") from None
-        known = {f.name: f for f in fields(RuntimeConfig)}
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ValueError(f"{path}: unknown key(s) {unknown}; known keys are {sorted(known)}")
-        if "estimator" in data:
-            est_known = {f.name for f in fields(EstimatorConfig)}
-            bad = sorted(set(data["estimator"]) - est_known)
-            if bad:
-                raise ValueError(f"{path}: unknown estimator key(s) {bad}; known are {sorted(est_known)}")
-            data["estimator"] = EstimatorConfig(**data["estimator"])
-        if "gcs_sysids" in data:
-            data["gcs_sysids"] = tuple(data["gcs_sysids"])
+        """The settings of the TOML/JSON file ``path`` (None: the defaults), with ``overrides``
+        (keyword = value; None leaves a key alone); ConfigError naming a bad key."""
+        data = read_table(path, "runtime config") if path is not None else {}
         data.update({k: v for k, v in overrides.items() if v is not None})
-        cfg = RuntimeConfig(**data)
-        cfg.validate()
-        return cfg
-
-    def validate(self) -> None:
-        for name in ("sysid", "vehicle_sysid"):
-            if not 1 <= getattr(self, name) <= 255:
-                raise ValueError(f"{name}={getattr(self, name)} must be in 1..255")
-        for name in ("period_s", "deadline_s", "gps_max_age_s", "compass_max_age_s", "lidar_max_age_s",
-                     "heartbeat_timeout_s", "target_radius_m"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}={v!r} must be a positive number of seconds/metres")
-        if self.shield_repair not in REPAIRS:
-            raise ValueError(f"shield_repair={self.shield_repair!r} must be one of {', '.join(REPAIRS)}")
-        if self.shield_repair_continuous not in CONTINUOUS_REPAIRS:
-            raise ValueError(f"shield_repair_continuous={self.shield_repair_continuous!r} must be one of "
-                             f"{', '.join(CONTINUOUS_REPAIRS)}")
-        if not self.pwm_min < self.pwm_trim < self.pwm_max:
-            raise ValueError(f"PWM table {self.pwm_min} < {self.pwm_trim} < {self.pwm_max} must increase")
-        self.leg_brake()
+        return build(RuntimeConfig, data, str(path) if path is not None else "")
 
     def leg_brake(self) -> LegBrake:
-        """The leg brake these settings describe (ValueError naming the bad key)."""
-        try:
-            return LegBrake(self.leg_brake_angle_deg, self.leg_brake_stop_speed_mps, self.leg_brake_max_s)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"leg_brake_angle_deg / leg_brake_stop_speed_mps / leg_brake_max_s: {e}") from None
+        """The leg brake these settings describe."""
+        return LegBrake(self.leg_brake_angle_deg, self.leg_brake_stop_speed_mps, self.leg_brake_max_s)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A mission file: ``targets = [[lat_deg, lon_deg], ...]`` (TOML, or JSON with the same key)."""
+
+    targets: tuple[tuple[float, float], ...]
+    """WGS-84 latitude and longitude of each target, degrees, in the order they are sailed."""
+
+    def __post_init__(self) -> None:
+        if not self.targets:
+            raise ValueError("targets = [] needs at least one [lat_deg, lon_deg] entry")
+        for i, (lat, lon) in enumerate(self.targets):
+            if not (abs(lat) <= 90 and abs(lon) <= 180):
+                raise ValueError(f"targets[{i}] = [{lat!r}, {lon!r}] is not [lat_deg, lon_deg] (|lat| <= 90, "
+                                 "|lon| <= 180)")
 
 
 def load_mission(path: str | Path) -> list[tuple[float, float]]:
-    """Targets from a TOML (``targets = [[lat, lon], ...]``) or JSON (same key) file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ValueError(f"mission file {path} does not exist") from None
-    try:
-        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (ValueError, tomllib.TOMLDecodeError) as e:
-        raise ValueError(f"{path}: unreadable mission ({e})") from None
-    pts = data.get("targets")
-    if not isinstance(pts, list) or not pts:
-        raise ValueError(f"{path}: needs targets = [[lat_deg, lon_deg], ...] with at least one entry")
-    out = []
-    for i, p in enumerate(pts):
-        ok = (isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in p)
-              and abs(p[0]) <= 90 and abs(p[1]) <= 180)
-        if not ok:
-            raise ValueError(f"{path}: targets[{i}] = {p!r} is not [lat_deg, lon_deg]")
-        out.append((float(p[0]), float(p[1])))
-    return out
+    """The targets of a mission file (:class:`Mission`); ConfigError naming a bad entry."""
+    return list(load(Mission, path, "mission").targets)
 
 
 @dataclass
@@ -238,7 +199,7 @@ class Daemon:
     def __init__(self, mavlink_url: str, policy: str | Path, shield: str | Path | None, cfg: RuntimeConfig,
                  mission: str | Path | None = None, signing_key: str | Path | None = None,
                  log_dir: str | Path | None = None, lockstep: bool = False):
-        from shield.index import load_index
+        from aquashield.core.index import load_index
 
         self.cfg = cfg
         self.leg_brake = cfg.leg_brake()

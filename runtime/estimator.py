@@ -1,4 +1,4 @@
-"""State estimation: an extended Kalman filter (filterpy) over position, speed, heading and yaw rate.
+"""State estimation: an extended Kalman filter over position, speed, heading and yaw rate.
 
 State ``x = [north, east, surge_speed, heading, yaw_rate]`` in the local NED frame. Motion
 model: the boat moves along its heading at its surge speed and turns at its yaw rate,
@@ -15,7 +15,7 @@ up to a metre per second at this boat's turn rates. The non-linearity over a 0.1
 is mild (the heading changes by at most ~2 degrees), so the EKF's first-order
 linearisation is accurate and its analytic Jacobians are cheap; a UKF would cost several
 model evaluations per step for no measurable gain here. Heading wrap-around is handled by
-wrapping the compass innovation (filterpy's ``residual``) and the heading state.
+wrapping the compass innovation (the update's ``residual``) and the heading state.
 
 Outlier gating: a measurement whose innovation has a squared Mahalanobis distance above
 the chi-square 99.9 % quantile (13.8 for GPS, 2 dof; 10.8 for the compass, 1 dof) is
@@ -29,9 +29,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
-from sim_fmu.contract import OBS_BEARING, OBS_DISTANCE, OBS_HIGH, OBS_LOW, wrap_pi
+from aquashield.core.config import bounded
+from aquashield.core.contract import OBS_BEARING, OBS_DISTANCE, OBS_HIGH, OBS_LOW, wrap_pi
 
 N, E, U, PSI, R = range(5)
 GATE_GPS = 13.82
@@ -42,17 +42,17 @@ GATE_COMPASS = 10.83
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    accel_noise: float = 0.5
+    accel_noise: float = bounded(0.5, gt=0.0)
     """Surge acceleration noise density (m/s^2 per sqrt(s)): how fast the speed may change."""
-    yaw_accel_noise: float = 0.3
+    yaw_accel_noise: float = bounded(0.3, gt=0.0)
     """Yaw acceleration noise density (rad/s^2 per sqrt(s))."""
-    drift_noise: float = 0.3
+    drift_noise: float = bounded(0.3, gt=0.0)
     """Position noise density (m/s per sqrt(s)) for sway and drift the model leaves out."""
-    gps_std_m: float = 0.5
+    gps_std_m: float = bounded(0.5, gt=0.0)
     """GPS position error per axis (1 sigma)."""
-    compass_std_rad: float = math.radians(1.0)
+    compass_std_rad: float = bounded(math.radians(1.0), gt=0.0)
     """Compass heading error (1 sigma)."""
-    sigmas: float = 3.0
+    sigmas: float = bounded(3.0, gt=0.0)
     """Half-width of the uncertainty box in standard deviations."""
 
 
@@ -60,22 +60,48 @@ def _heading_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return wrap_pi(np.asarray(a, float) - np.asarray(b, float))
 
 
-class _BoatEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the boat's motion model as its state transition."""
+class _BoatEKF:
+    """The extended Kalman filter of filterpy's ``ExtendedKalmanFilter`` (Labbe, *Kalman and
+    Bayesian Filters in Python*, ch. 11), with the boat's motion model as its state transition.
 
-    dt = 0.0
+    The same equations in the same order (``x = f(x)``, ``P = F P F' + Q``; ``K = P H' S^-1``,
+    ``x = x + K y``, the Joseph form ``P = (I - K H) P (I - K H)' + K R K'``) on numpy alone:
+    importing filterpy.kalman imports all of filterpy and, through ``filterpy.stats``, all of
+    scipy.stats, most of the daemon's memory (docs/results/runtime.md). The tests check it
+    step by step against filterpy's class."""
 
-    def predict_x(self, u=0):
+    def __init__(self, dim_x: int):
+        self.x = np.zeros((dim_x, 1))
+        self.P = np.eye(dim_x)
+        self.F = np.eye(dim_x)
+        self.Q = np.eye(dim_x)
+        self.dt = 0.0
+        self._I = np.eye(dim_x)
+
+    def predict_x(self) -> None:
         x, dt = self.x[:, 0], self.dt
         x[N] += x[U] * math.cos(x[PSI]) * dt
         x[E] += x[U] * math.sin(x[PSI]) * dt
         x[PSI] = float(wrap_pi(np.asarray(x[PSI] + x[R] * dt)))
 
+    def predict(self) -> None:
+        self.predict_x()
+        self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
+
+    def update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, residual=np.subtract) -> None:
+        PHT = np.dot(self.P, H.T)
+        S = np.dot(H, PHT) + R
+        K = PHT.dot(np.linalg.inv(S))
+        y = residual(z, np.dot(H, self.x))
+        self.x = self.x + np.dot(K, y)
+        I_KH = self._I - np.dot(K, H)
+        self.P = np.dot(I_KH, self.P).dot(I_KH.T) + np.dot(K, R).dot(K.T)
+
 
 class StateEstimator:
     def __init__(self, cfg: EstimatorConfig = EstimatorConfig()):
         self.cfg = cfg
-        self.kf = _BoatEKF(dim_x=5, dim_z=2)
+        self.kf = _BoatEKF(dim_x=5)
         self.t: float | None = None
         self.has_position = self.has_heading = False
         self.rejected_gps = self.rejected_compass = 0
@@ -144,7 +170,7 @@ class StateEstimator:
             self.rejected_gps += 1
             return False
         H = self._H_gps
-        self.kf.update(z.reshape(2, 1), lambda _x: H, lambda x: H @ x, R=self._R_gps)
+        self.kf.update(z.reshape(2, 1), H, self._R_gps)
         return True
 
     def update_compass(self, t: float, heading_rad: float) -> bool:
@@ -160,8 +186,7 @@ class StateEstimator:
             self.rejected_compass += 1
             return False
         H = self._H_psi
-        self.kf.update(np.array([[heading_rad]]), lambda _x: H, lambda x: H @ x, R=self._R_psi,
-                       residual=_heading_residual)
+        self.kf.update(np.array([[heading_rad]]), H, self._R_psi, residual=_heading_residual)
         self.kf.x[PSI, 0] = float(wrap_pi(np.asarray(self.kf.x[PSI, 0])))
         return True
 

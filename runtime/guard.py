@@ -32,10 +32,11 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
-from shield.index import ShieldIndex
+from aquashield.core.index import ShieldIndex
 
 
 @dataclass
@@ -47,27 +48,40 @@ class Verdict:
     reason: str = ""
 
 
-REPAIRS = ("nearest", "best-q")
-"""How a discrete policy's forbidden action is replaced (see the module docstring)."""
-CONTINUOUS_REPAIRS = ("ahead", "nearest")
-"""How a continuous policy's forbidden command is replaced (see the module docstring)."""
+class Repair(StrEnum):
+    """How a discrete policy's forbidden action is replaced (see the module docstring)."""
+
+    NEAREST = "nearest"
+    BEST_Q = "best-q"
+
+
+class ContinuousRepair(StrEnum):
+    """How a continuous policy's forbidden command is replaced (see the module docstring)."""
+
+    AHEAD = "ahead"
+    NEAREST = "nearest"
+
+
+REPAIRS = tuple(r.value for r in Repair)
+CONTINUOUS_REPAIRS = tuple(r.value for r in ContinuousRepair)
 
 
 class ShieldGuard:
     def __init__(self, index: ShieldIndex, discrete: bool, margin: float = 1e-3,
                  motor_range: tuple[float, float] = (-1.0, 1.0), motor_table: np.ndarray | None = None,
-                 repair: str = "nearest", continuous_repair: str = "ahead"):
+                 repair: Repair | str = Repair.NEAREST,
+                 continuous_repair: ContinuousRepair | str = ContinuousRepair.AHEAD):
         self.index = index
         self.discrete = discrete
         self.margin = margin
         self.motor_range = motor_range
         if repair not in REPAIRS:
             raise ValueError(f"shield repair {repair!r} is not one of {', '.join(REPAIRS)}")
-        self.repair = repair
+        self.repair = Repair(repair)
         if continuous_repair not in CONTINUOUS_REPAIRS:
             raise ValueError(f"continuous shield repair {continuous_repair!r} is not one of "
                              f"{', '.join(CONTINUOUS_REPAIRS)}")
-        self.continuous_repair = continuous_repair
+        self.continuous_repair = ContinuousRepair(continuous_repair)
         self.motor_table = None if motor_table is None else np.asarray(motor_table, float)
         if discrete and repair == "nearest" and (self.motor_table is None or self.motor_table.ndim != 2):
             raise ValueError("the nearest-command repair needs the discrete policy's action table (motor_table, "
@@ -106,7 +120,7 @@ class ShieldGuard:
 
     def apply(self, decision, obs: np.ndarray, lo: np.ndarray, hi: np.ndarray, state: np.ndarray
               ) -> tuple[int | np.ndarray, Verdict]:
-        """The command that may pass for the policy's ``decision`` (a :class:`runtime.policy.Decision`)
+        """The command that may pass for the policy's ``decision`` (a :class:`aquashield.runtime.policy.Decision`)
         at ``obs``, whose uncertainty box is [lo, hi]; a recurrent policy's ``state`` (known
         exactly) extends all three. The action index for a discrete policy, the motor powers
         for a continuous one; the check and any intervention are counted."""

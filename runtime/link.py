@@ -12,26 +12,19 @@ the daemon then sees the sensor as stale, which is what its failsafe acts on.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_fmu.contract import N_RAYS
-from sim_fmu.sitl.link import (
+from aquashield.core.mavlink import (
     TlogWriter,
+    decode_obstacle_distance,
     encode,
-    load_signing_key,  # noqa: F401 (re-exported for the daemon)
+    mavlink,
     open_connection,
     read_datagram,
 )
-
-LIDAR_INCREMENT_DEG = 180.0 / (N_RAYS - 1)
-LIDAR_OFFSET_DEG = -90.0
 
 
 @dataclass(frozen=True)
@@ -143,14 +136,8 @@ class RuntimeLink:
 
     def lidar(self, m) -> LidarScan | None:
         """The 15-ray scan from OBSTACLE_DISTANCE in ArduPilot's layout (sectors from -90 deg)."""
-        inc = m.increment_f if m.increment_f > 0 else float(m.increment)
-        if (abs(inc - LIDAR_INCREMENT_DEG) > 0.01 or abs(m.angle_offset - LIDAR_OFFSET_DEG) > 0.01
-                or m.frame not in (mavlink.MAV_FRAME_BODY_FRD, 0) or m.max_distance <= 0):
+        ranges = decode_obstacle_distance(m, self.lidar_range_m)
+        if ranges is None:
             self._invalid()
             return None
-        cm = np.asarray(m.distances[:N_RAYS], np.float64)
-        if (cm == 65535).any():  # unknown sectors: the scan is incomplete
-            self._invalid()
-            return None
-        ranges = np.where(cm > m.max_distance, self.lidar_range_m, cm / 100.0)
-        return LidarScan(np.clip(ranges, 0.0, self.lidar_range_m))
+        return LidarScan(ranges)

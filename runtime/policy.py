@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from sim_fmu.contract import N_OBS
+from aquashield.core.contract import N_OBS
 
 
 class PolicyError(ValueError):
@@ -85,7 +85,7 @@ class Policy:
         self.motor_table = None
         self.motor_range = None if self.discrete else _motor_range(action, self.path)
         if self.discrete:
-            from sim_fmu.contract import DISCRETE_MOTOR_TABLE, check_motor_table
+            from aquashield.core.contract import DISCRETE_MOTOR_TABLE, check_motor_table
 
             try:  # a model without the table in its metadata flies the contract's
                 self.motor_table = check_motor_table(action.get("motor_table", DISCRETE_MOTOR_TABLE))

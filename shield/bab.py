@@ -17,25 +17,14 @@ from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from aquashield.backend import LOCAL, Backend
-from shield.bounds import backsub_values, interval_bounds
-from shield.network import Network
-from shield.spec import Spec
-
-if TYPE_CHECKING:
-    from shield.estimate import Estimate
-
-
-class Label(IntEnum):
-    HOLDS = 0
-    VIOLATED = 1
-    UNKNOWN = 2
-    SPLIT = 3
-    """An internal node of the tree."""
+from aquashield.core.backend import LOCAL, Backend
+from aquashield.core.index import Label
+from aquashield.shield.bounds import backsub_values, interval_bounds
+from aquashield.shield.network import Network
+from aquashield.shield.spec import Spec
 
 
 class Method(IntEnum):
@@ -189,6 +178,24 @@ class Tree:
         return len(self.label) - 1
 
 
+@dataclass(frozen=True)
+class Estimate:
+    value: float
+    """Estimated violated share of the input box."""
+    ci_low: float
+    ci_high: float
+    """Confidence interval of ``value`` (the formal bounds clip it)."""
+    confidence: float
+    samples: int
+    """Points drawn in the unknown leaves (0 when nothing was unknown)."""
+    hits: int
+    """How many of them violate the property."""
+
+    def as_json(self) -> dict:
+        return {"value": self.value, "ci": [self.ci_low, self.ci_high], "confidence": self.confidence,
+                "samples": self.samples, "violating_samples": self.hits}
+
+
 @dataclass
 class Result:
     spec: str
@@ -202,7 +209,7 @@ class Result:
     tree: Tree
     timed_out: bool
     estimate: Estimate | None = None
-    """Sampled violation inside the unknown leaves (:mod:`shield.estimate`), when asked for."""
+    """Sampled violation inside the unknown leaves (:mod:`aquashield.shield.estimate`), when asked for."""
 
 
 def _volume(lo: np.ndarray, hi: np.ndarray) -> float:

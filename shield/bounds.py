@@ -1,4 +1,4 @@
-"""Sound output bounds of a :class:`~shield.network.Network` over batches of input boxes.
+"""Sound output bounds of a :class:`~aquashield.shield.network.Network` over batches of input boxes.
 
 One contract for every method: ``propagate(net, lo, hi) -> (lo_out, hi_out)`` for boxes
 ``lo, hi`` of shape (B, n) and the network's first output (:func:`interval_bounds`,
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shield.network import Activation, Affine, Network, Product, Slice, _sigmoid
+from aquashield.shield.network import Activation, Affine, Network, Product, Slice, _sigmoid
 
 U = 2.0 ** -53
 ACT_MARGIN = 64 * U

@@ -17,31 +17,13 @@ bounds, never instead of them, and it always lies between them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from shield.bab import Label, Result
-from shield.network import Network
-from shield.spec import Spec
-
-
-@dataclass(frozen=True)
-class Estimate:
-    value: float
-    """Estimated violated share of the input box."""
-    ci_low: float
-    ci_high: float
-    """Confidence interval of ``value`` (the formal bounds clip it)."""
-    confidence: float
-    samples: int
-    """Points drawn in the unknown leaves (0 when nothing was unknown)."""
-    hits: int
-    """How many of them violate the property."""
-
-    def as_json(self) -> dict:
-        return {"value": self.value, "ci": [self.ci_low, self.ci_high], "confidence": self.confidence,
-                "samples": self.samples, "violating_samples": self.hits}
+from aquashield.core.index import Label
+from aquashield.shield.bab import Estimate, Result
+from aquashield.shield.network import Network
+from aquashield.shield.spec import Spec
 
 
 def _binom_cdf(k: int, n: int, p: float) -> float:

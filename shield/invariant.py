@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from shield.bounds import backsub_values
-from shield.network import Network, NetworkError
+from aquashield.shield.bounds import backsub_values
+from aquashield.shield.network import Network, NetworkError
 
 
 def state_invariant(net: Network, obs_lo: np.ndarray, obs_hi: np.ndarray, rounds: int = 60,

@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from aquashield.backend import LOCAL, Backend
-from aquashield.files import atomic_path, write_atomic
-from shield.bab import Label, Method, Outcome, Result, ort_confirmer, verify
-from shield.estimate import estimate_violation
-from shield.index import write_index
-from shield.network import Network, load_onnx
-from shield.spec import Spec, load_spec
+from aquashield.core.backend import LOCAL, Backend
+from aquashield.core.files import atomic_path, write_atomic
+from aquashield.core.index import write_index
+from aquashield.shield.bab import Label, Method, Outcome, Result, ort_confirmer, verify
+from aquashield.shield.estimate import estimate_violation
+from aquashield.shield.network import Network, load_onnx
+from aquashield.shield.spec import Spec, load_spec
 
 EXIT = {Outcome.HOLDS: 0, Outcome.VIOLATED: 1, Outcome.UNKNOWN: 3}
 
@@ -47,7 +47,7 @@ class VerifyConfig:
     counterexample; None = yes for decision properties, no for VNN-LIB."""
     state_horizon: int | None = None
     """Longest episode in steps, for the bounded-horizon state box of recurrent policies
-    when no invariant exists (:func:`shield.invariant.state_invariant`)."""
+    when no invariant exists (:func:`aquashield.shield.invariant.state_invariant`)."""
     samples: int = 20000
     """Points sampled in the unknown leaves for the violation estimate (0: none); only
     with the metric."""
@@ -74,7 +74,7 @@ def run_verify(cfg: VerifyConfig, progress: bool = False) -> tuple[list[tuple[Sp
         if note:
             notes.append(note)
         if spec.boxes[0][0].size != net.input_size:
-            from shield.spec import SpecError
+            from aquashield.shield.spec import SpecError
 
             raise SpecError(f"{cfg.spec}: property {spec.name} has {spec.boxes[0][0].size} inputs, "
                             f"the network {net.input_size}")
@@ -107,11 +107,11 @@ def run_verify(cfg: VerifyConfig, progress: bool = False) -> tuple[list[tuple[Sp
 
 def extend_with_state_invariant(net: Network, spec: Spec, horizon: int | None = None) -> tuple[Spec, str | None]:
     """For a recurrent policy whose property constrains only the observation, appends a
-    sound invariant box of the recurrent state (see :func:`shield.invariant.state_invariant`)."""
+    sound invariant box of the recurrent state (see :func:`aquashield.shield.invariant.state_invariant`)."""
     n_obs = spec.boxes[0][0].size
     if n_obs == net.input_size or not net.recurrent:
         return spec, None
-    from shield.invariant import state_invariant
+    from aquashield.shield.invariant import state_invariant
 
     boxes, notes = [], []
     for lo, hi in spec.boxes:

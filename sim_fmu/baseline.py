@@ -16,7 +16,7 @@ from functools import cache
 
 import numpy as np
 
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_RAYS, OBS_BEARING, OBS_DISTANCE, RAY_ANGLES_DEG, Action
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, N_RAYS, OBS_BEARING, OBS_DISTANCE, RAY_ANGLES_DEG, Action
 
 CALM_OPEN_WATER = {"waves.Hs": 0.0, "waves.HsMin": 0.0, "waves.HsMax": 0.0, "arena.northMin": -500.0,
                    "arena.northMax": 500.0, "arena.eastMin": -500.0, "arena.eastMax": 500.0}
@@ -28,7 +28,7 @@ HULL_RADIUS_M = 1.15
 @cache
 def action_kinematics() -> np.ndarray:
     """(7, 2) steady (speed m/s, yaw rate rad/s) of each discrete action, measured on the FMU."""
-    from sim_fmu.fmu import BatchFmu, ResetRequest
+    from aquashield.sim_fmu.fmu import BatchFmu, ResetRequest
 
     with BatchFmu.open(len(Action), CALM_OPEN_WATER) as fmu:
         fmu.request_resets([ResetRequest(k, 0.0, 0.0, 0.0, 0) for k in range(len(Action))])

@@ -23,7 +23,7 @@ from xml.sax.saxutils import escape
 
 import fmpy
 
-from sim_fmu import layout as L  # noqa: N812 (the layout table reads best as L.X)
+from aquashield.sim_fmu import layout as L  # noqa: N812 (the layout table reads best as L.X)
 
 MODEL_IDENTIFIER = "AquaDrone"
 MODEL_VERSION = "1.0.0"

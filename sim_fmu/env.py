@@ -9,9 +9,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sim_fmu.contract import N_OBS, OBS_HIGH, OBS_LOW, ActionMode, LegBrake
-from sim_fmu.nav import CONTROL_PERIOD_S, NavTask
-from sim_fmu.scenario import Scenario, load_scenario
+from aquashield.core.contract import N_OBS, OBS_HIGH, OBS_LOW, ActionMode, LegBrake
+from aquashield.sim_fmu.nav import CONTROL_PERIOD_S, NavTask
+from aquashield.sim_fmu.scenario import Scenario, load_scenario
 
 
 def observation_space() -> spaces.Box:
@@ -27,14 +27,14 @@ def action_space(mode: ActionMode) -> spaces.Space:
 class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
     """Mapless navigation to random targets among obstacles, on the AquaDrone FMU.
 
-    Observation: 17 float32 (see :mod:`sim_fmu.contract`). Actions: ``Discrete(7)``
+    Observation: 17 float32 (see :mod:`aquashield.core.contract`). Actions: ``Discrete(7)``
     steering commands or ``Box(-1, 1, (2,))`` motor powers, chosen at construction; the
     steering commands map to motor powers through ``motor_table`` (default: the
     contract's ``DISCRETE_MOTOR_TABLE``; a policy built for another table carries it).
     Reward: ``scale * (d(t-1) - d(t))`` plus +1 on reaching the target and -1 on a
     collision; both end the episode (``terminated``), the time limit truncates it.
     ``info`` carries ``is_success``, ``collision`` and ``distance_m``, and ``braking``: whether
-    the next step brakes for a sharp leg (``leg_brake``, :class:`~sim_fmu.contract.LegBrake`;
+    the next step brakes for a sharp leg (``leg_brake``, :class:`~aquashield.core.contract.LegBrake`;
     off by default), ignoring its action.
 
     After a success the next ``reset()`` keeps the boat where it is and draws a new
@@ -94,7 +94,7 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        from sim_fmu.plot import render_frame
+        from aquashield.sim_fmu.plot import render_frame
 
         return render_frame(self.scenario, self._trail, float(self._task._heading[0]), self.target_m,
                             self._task._lidar[0])

@@ -32,8 +32,8 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
-from sim_fmu import build
-from sim_fmu.layout import BOAT_REAL_OFFSET, GLOBAL_INTS, GLOBAL_REALS, N_RAYS, Layout
+from aquashield.sim_fmu import build
+from aquashield.sim_fmu.layout import BOAT_REAL_OFFSET, GLOBAL_INTS, GLOBAL_REALS, N_RAYS, Layout
 
 FMI2_OK, FMI2_WARNING, FMI2_DISCARD, FMI2_ERROR, FMI2_FATAL = range(5)
 _STATUS = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}

@@ -1,7 +1,7 @@
 """The FMU's variable layout: one table that generates both sides of the interface.
 
 Every scalar variable of the AquaDrone FMU is declared here once. From this table
-:mod:`sim_fmu.build` generates ``modelDescription.xml`` and the C header
+:mod:`aquashield.sim_fmu.build` generates ``modelDescription.xml`` and the C header
 ``aq_layout.h`` (value-reference offsets and start values), so the XML and the C
 code can never disagree about a value reference.
 

@@ -1,7 +1,7 @@
 """The navigation task over a batch of FMU boats: targets, observations, rewards, resets.
 
-:class:`NavTask` is the single implementation of the task; :class:`~sim_fmu.env.AquaticNavEnv`
-runs it with one boat and :class:`~sim_fmu.vector_env.AquaticNavVectorEnv` with many, so
+:class:`NavTask` is the single implementation of the task; :class:`~aquashield.sim_fmu.env.AquaticNavEnv`
+runs it with one boat and :class:`~aquashield.sim_fmu.vector_env.AquaticNavVectorEnv` with many, so
 both environments behave identically per boat.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_fmu.contract import (
+from aquashield.core.contract import (
     BRAKE_POWERS,
     DISCRETE_MOTOR_TABLE,
     N_OBS,
@@ -25,8 +25,8 @@ from sim_fmu.contract import (
     motor_powers,
     target_geometry,
 )
-from sim_fmu.fmu import LIDAR_FIELDS, BatchFmu, ResetRequest
-from sim_fmu.scenario import Scenario, StartMode, TargetMode
+from aquashield.sim_fmu.fmu import LIDAR_FIELDS, BatchFmu, ResetRequest
+from aquashield.sim_fmu.scenario import Scenario, StartMode, TargetMode
 
 CONTROL_PERIOD_S = 0.1
 """10 Hz decision rate, as in the paper."""
@@ -50,8 +50,8 @@ class NavTask:
     """The mapless navigation task of the paper on ``n_boats`` independent boats.
 
     With ``leg_brake`` a boat that keeps its pose for a new target lying far off its bow
-    brakes before the policy steers (:class:`~sim_fmu.contract.LegBrake`): the steps in which
-    :meth:`braking` is true command :data:`~sim_fmu.contract.BRAKE_POWERS` whatever action
+    brakes before the policy steers (:class:`~aquashield.core.contract.LegBrake`): the steps in which
+    :meth:`braking` is true command :data:`~aquashield.core.contract.BRAKE_POWERS` whatever action
     is passed, and score as any other step."""
 
     def __init__(self, scenario: Scenario, n_boats: int, action_mode: ActionMode,
@@ -62,7 +62,7 @@ class NavTask:
         self.n = n_boats
         self.action_mode = action_mode
         self.motor_table = DISCRETE_MOTOR_TABLE if motor_table is None else check_motor_table(motor_table)
-        from sim_fmu import build
+        from aquashield.sim_fmu import build
 
         path = fmu_path if fmu_path is not None else build.cached_fmu(n_boats)
         self.fmu = BatchFmu(path, scenario.fmu_parameters(), fields=TASK_FIELDS, step_size_s=CONTROL_PERIOD_S)
@@ -122,7 +122,7 @@ class NavTask:
 
     def set_state(self, state: dict) -> None:
         """Restores :meth:`get_state` (same scenario, boat count and FMU build)."""
-        from sim_fmu.fmu import FmuSnapshot
+        from aquashield.sim_fmu.fmu import FmuSnapshot
 
         for k in self._STATE_ARRAYS:
             if k == "layouts" and k not in state:  # checkpoints before random layouts: the whole pool

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from aquashield.files import atomic_path
-from sim_fmu.contract import RAY_ANGLES_DEG
-from sim_fmu.scenario import Scenario
+from aquashield.core.contract import RAY_ANGLES_DEG
+from aquashield.core.files import atomic_path
+from aquashield.sim_fmu.scenario import Scenario
 
 
 def _figure(size_in: float = 6.0):

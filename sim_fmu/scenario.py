@@ -9,14 +9,14 @@ live in ``sim_fmu/scenarios/`` and are loaded by name (``"training"``).
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from functools import cached_property
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+
+from aquashield.core import config
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -103,6 +103,12 @@ class RandomLayout:
     """Range of the drawn boxes' half widths (their angle is uniform)."""
     seed: int = 0
     """Seed of the drawn pool (the pool is part of the scenario, the same in every run)."""
+
+    def __post_init__(self) -> None:
+        for key in ("circle_radius_m", "box_half_length_m", "box_half_width_m"):
+            low, high = getattr(self, key)
+            if not low <= high:
+                raise ValueError(f"{key} = {[low, high]}: the low end must not exceed the high end")
 
     @property
     def varies(self) -> bool:
@@ -450,75 +456,6 @@ def _box_distance(b: Box, n: np.ndarray, e: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------- loading
-def _build(cls: type, data: Any, where: str) -> Any:
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{where}: expected a table, got {data!r}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {unknown}; known keys are {sorted(known)}")
-    kwargs = {}
-    for name, value in data.items():
-        ftype = known[name].type
-        kwargs[name] = _convert(ftype, value, f"{where}.{name}")
-    try:
-        return cls(**kwargs)
-    except TypeError as e:
-        raise ScenarioError(f"{where}: {e}") from None
-
-
-_NESTED = {"Arena": Arena, "Start": Start, "Targets": Targets, "Episode": Episode, "Reward": Reward,
-           "Sea": Sea, "Current": Current, "Sensors": Sensors,
-           "Faults": Faults, "RandomLayout": RandomLayout}
-
-
-def _convert(ftype: str, value: Any, where: str) -> Any:
-    if ftype in _NESTED:
-        return _build(_NESTED[ftype], value, where)
-    if ftype in ("float", "float | None"):
-        if ftype == "float | None" and value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ScenarioError(f"{where} = {value!r} must be a finite number")
-        return float(value)
-    if ftype == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{where} = {value!r} must be an integer")
-        return value
-    if ftype == "bool":
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{where} = {value!r} must be true or false")
-        return value
-    if ftype == "str":
-        if not isinstance(value, str):
-            raise ScenarioError(f"{where} = {value!r} must be a string")
-        return value
-    if ftype in ("StartMode", "TargetMode"):
-        enum = StartMode if ftype == "StartMode" else TargetMode
-        try:
-            return enum(value)
-        except ValueError:
-            raise ScenarioError(f"{where} = {value!r}; use one of {[m.value for m in enum]}") from None
-    if ftype == "tuple[float, float]":
-        if not isinstance(value, list) or len(value) != 2:
-            raise ScenarioError(f"{where} = {value!r} must be a [low, high] pair of numbers")
-        low, high = (_convert("float", x, where) for x in value)
-        if not low <= high:
-            raise ScenarioError(f"{where} = {value!r}: the low end must not exceed the high end")
-        return low, high
-    if ftype.startswith("tuple[tuple[float"):
-        width = ftype.count("float")
-        if not isinstance(value, list) or not all(isinstance(p, list) and len(p) == width for p in value):
-            raise ScenarioError(f"{where} must be a list of [{', '.join(['number'] * width)}] entries")
-        return tuple(tuple(_convert("float", x, where) for x in p) for p in value)
-    if ftype in ("tuple[Circle, ...]", "tuple[Box, ...]"):
-        cls = Circle if "Circle" in ftype else Box
-        if not isinstance(value, list):
-            raise ScenarioError(f"{where} must be an array of tables ([[{where.split('.')[-1]}]])")
-        return tuple(_build(cls, v, f"{where}[{i}]") for i, v in enumerate(value))
-    raise ScenarioError(f"{where}: unsupported field type {ftype}")  # pragma: no cover
-
-
 def _validate(s: Scenario, where: str) -> None:
     a = s.arena
     if not (a.north_max_m - a.north_min_m >= 5 and a.east_max_m - a.east_min_m >= 5):
@@ -533,7 +470,7 @@ def _validate(s: Scenario, where: str) -> None:
             raise ScenarioError(f"{where}: boxes[{i}] half extents must be positive")
         if not (a.north_min_m <= b.north_m <= a.north_max_m and a.east_min_m <= b.east_m <= a.east_max_m):
             raise ScenarioError(f"{where}: boxes[{i}] centre ({b.north_m}, {b.east_m}) lies outside the arena")
-    from sim_fmu.layout import MAX_BOXES, MAX_CIRCLES, MAX_WAVE_COMPONENTS
+    from aquashield.sim_fmu.layout import MAX_BOXES, MAX_CIRCLES, MAX_WAVE_COMPONENTS
 
     r = s.random_layout
     if r.circles < 0 or r.boxes < 0:
@@ -608,16 +545,9 @@ def load_scenario(spec: str | Path | Scenario) -> Scenario:
             shipped = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
             raise ScenarioError(f"no scenario named {spec!r}; shipped scenarios are {shipped}, or give a path")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path}: not valid TOML ({e})") from None
-    data.setdefault("name", path.stem)
-    # [[circle]] / [[box]] read better in TOML than the plural field names.
-    for singular, plural in (("circle", "circles"), ("box", "boxes")):
-        if singular in data:
-            data[plural] = data.pop(singular)
-    scenario = _build(Scenario, data, str(path))
+        scenario = config.load(Scenario, path, "scenario", rename={"circle": "circles", "box": "boxes"},
+                               defaults={"name": path.stem})
+    except config.ConfigError as e:
+        raise ScenarioError(str(e)) from None
     _validate(scenario, str(path))
     return scenario

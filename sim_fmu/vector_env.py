@@ -9,7 +9,7 @@ reward 0 and both flags false. A boat that reached its target sails on from wher
 reset by the FMU in that step and does not move during it.
 
 ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i``, so sub-environment ``i``
-of a vector env and an :class:`~sim_fmu.env.AquaticNavEnv` reset with seed ``s + i``
+of a vector env and an :class:`~aquashield.sim_fmu.env.AquaticNavEnv` reset with seed ``s + i``
 start from the same pose, target and sea.
 """
 
@@ -23,10 +23,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from sim_fmu.contract import ActionMode, LegBrake
-from sim_fmu.env import action_space, observation_space
-from sim_fmu.nav import CONTROL_PERIOD_S, NavTask
-from sim_fmu.scenario import Scenario, load_scenario
+from aquashield.core.contract import ActionMode, LegBrake
+from aquashield.sim_fmu.env import action_space, observation_space
+from aquashield.sim_fmu.nav import CONTROL_PERIOD_S, NavTask
+from aquashield.sim_fmu.scenario import Scenario, load_scenario
 
 
 class AquaticNavVectorEnv(VectorEnv):
@@ -36,7 +36,7 @@ class AquaticNavVectorEnv(VectorEnv):
     def __init__(self, num_envs: int, scenario: str | Path | Scenario = "training",
                  action_mode: ActionMode | str = ActionMode.DISCRETE, fmu_path: str | Path | None = None,
                  leg_brake: LegBrake | None = None):
-        """``leg_brake``: the vehicle's stop before a sharp leg (:class:`~sim_fmu.contract.LegBrake`;
+        """``leg_brake``: the vehicle's stop before a sharp leg (:class:`~aquashield.core.contract.LegBrake`;
         None, the default: none); the actions of the boats that brake in a step are ignored."""
         if num_envs < 1:
             raise ValueError(f"num_envs={num_envs} must be at least 1")

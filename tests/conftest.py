@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_fmu.fmu import BatchFmu, ResetRequest
+from aquashield.sim_fmu.fmu import BatchFmu, ResetRequest
 
 CALM = {"waves.Hs": 0.0, "waves.HsMin": 0.0, "waves.HsMax": 0.0, "gps.noiseStd": 0.0,
         "compass.noiseStd": 0.0}

@@ -4,13 +4,13 @@ DAgger (Ross, Gordon and Bagnell, AISTATS 2011, "A Reduction of Imitation Learni
 Structured Prediction to No-Regret Online Learning") trains the student on the states it
 visits itself, labelled by the teacher, so that it learns to recover from its own mistakes
 and not only from the teacher's path. The teacher is a trained discrete policy
-(:class:`training.teacher.Teacher`), the student feed-forward, of one of two kinds
+(:class:`aquashield.training.teacher.Teacher`), the student feed-forward, of one of two kinds
 (``student``):
 
-* ``continuous``: the continuous learners' policy network (:class:`training.nets.PolicyNet`)
+* ``continuous``: the continuous learners' policy network (:class:`aquashield.training.nets.PolicyNet`)
   fitted by squared distance to the (left, right) row of the teacher's argmax, so the result
   is a continuous policy of the ONNX contract like PPO's;
-* ``discrete``: the value-based learners' network (:class:`training.nets.QNet`) whose seven
+* ``discrete``: the value-based learners' network (:class:`aquashield.training.nets.QNet`) whose seven
   outputs are fitted as logits, by cross-entropy, to the teacher's argmax, so the result is
   a discrete policy like PER's (output ``q``, the action its argmax). Distilling an
   averaging ensemble of discrete policies into one network of the same size keeps its
@@ -22,8 +22,8 @@ Either is exported, kept by best-k and verified the same way as the learners of 
 Labels obey the safety properties the policy is verified against (``properties``: the
 paper's continuous Θ0-Θ2 or its discrete ones): wherever an observation lies in a property's
 input box, the teacher's command that breaks it is repaired by the runtime shield's own rule
-until it obeys (:func:`runtime.guard.repair_continuous`, by ``property_margin``; for a
-discrete student :func:`runtime.guard.nearest_allowed`). Each fit also draws
+until it obeys (:func:`aquashield.runtime.guard.repair_continuous`, by ``property_margin``; for a
+discrete student :func:`aquashield.runtime.guard.nearest_allowed`). Each fit also draws
 ``property_samples`` observations uniformly from every property box, which carry no label:
 on them the loss adds ``property_weight`` times a hinge, the distance by which the student
 falls short of obeying the property by the margin (zero where it does): for a continuous
@@ -49,24 +49,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import torch
 
-from runtime.guard import nearest_allowed, repair_continuous
-from shield.spec import Spec
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_OBS
-from training.errors import TrainError
-from training.nets import N_ACTIONS, Arch, PolicyNet, QNet
-from training.teacher import Teacher
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, N_OBS
+from aquashield.runtime.guard import nearest_allowed, repair_continuous
+from aquashield.shield.spec import Spec
+from aquashield.training.errors import TrainError
+from aquashield.training.nets import N_ACTIONS, Arch, PolicyNet, QNet
+from aquashield.training.options import Student
+from aquashield.training.teacher import Teacher
 
-STUDENTS = ("continuous", "discrete")
+STUDENTS = tuple(s.value for s in Student)
 
 
 @dataclass(frozen=True)
 class DistillConfig:
-    student: Literal["continuous", "discrete"] = "continuous"
+    student: Student = Student.CONTINUOUS
     """The student's kind: motor powers fitted by squared distance, or seven logits fitted by
     cross-entropy to the teacher's action."""
     update_every: int = 200
@@ -102,6 +102,7 @@ class DistillConfig:
     def __post_init__(self):
         if self.student not in STUDENTS:
             raise ValueError(f"distill.student={self.student!r} is not one of {', '.join(STUDENTS)}")
+        object.__setattr__(self, "student", Student(self.student))
         for name in ("update_every", "epochs", "minibatch", "dataset"):
             if getattr(self, name) < 1:
                 raise ValueError(f"distill.{name}={getattr(self, name)} must be at least 1")

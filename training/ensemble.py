@@ -1,7 +1,7 @@
 """An ensemble of feed-forward policies as one feed-forward ONNX policy.
 
 Members that share one layer structure (Gemm layers with elementwise activations between
-them, as :mod:`training.export` writes the feed-forward networks) become one wider network
+them, as :mod:`aquashield.training.export` writes the feed-forward networks) become one wider network
 of the same operators whose output is the mean of theirs: the first Gemm stacks the members'
 rows (they read the same observation), each inner Gemm is block-diagonal (member i reads
 only its own units), and the last Gemm concatenates the members' output maps, divided by

@@ -2,7 +2,7 @@
 
 The contract (what ``runtime/`` and ``shield/`` read):
 
-* input ``obs``: float32 [N, 17], the observation of ``sim_fmu.contract``, raw (PPO's
+* input ``obs``: float32 [N, 17], the observation of ``aquashield.core.contract``, raw (PPO's
   normaliser is folded into the first layer);
 * recurrent policies: inputs ``h_in``, ``c_in`` float32 [N, 32] and outputs ``h_out``,
   ``c_out`` [N, 32] (one LSTM step; zeros start an episode);
@@ -27,10 +27,10 @@ import onnx
 import torch
 from onnx import TensorProto, helper, numpy_helper
 
-from aquashield.files import atomic_path
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_OBS, OBS_HIGH, OBS_LOW
-from training.errors import ExportError
-from training.nets import LSTM_SIZE, PolicyNet, QNet
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, N_OBS, OBS_HIGH, OBS_LOW
+from aquashield.core.files import atomic_path
+from aquashield.training.errors import ExportError
+from aquashield.training.nets import LSTM_SIZE, PolicyNet, QNet
 
 OPSET = 13
 

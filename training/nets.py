@@ -18,22 +18,17 @@ Every network works on batches: ``obs`` (B, 17), state (B, 32) each, or sequence
 from __future__ import annotations
 
 import itertools
-from enum import Enum
 
 import numpy as np
 import torch
 from torch import nn
 
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_OBS
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, N_OBS
+from aquashield.training.options import Arch
 
 HIDDEN = 64
 LSTM_SIZE = 32
 N_ACTIONS = len(DISCRETE_MOTOR_TABLE)
-
-
-class Arch(Enum):
-    LSTM = "lstm"
-    MLP = "mlp"
 
 
 State = tuple[torch.Tensor, torch.Tensor]

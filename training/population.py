@@ -21,23 +21,16 @@ from __future__ import annotations
 
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 import torch
 from torch import nn
 
-from aquashield.backend import LOCAL, Backend
-from sim_fmu.contract import ActionMode
-from sim_fmu.scenario import Scenario, TargetMode, load_scenario
-from training.nets import PolicyNet
-
-
-class Blend(Enum):
-    REPLACE = "replace"
-    """GDRL: the winning child replaces the policy."""
-    CROSSOVER = "crossover"
-    """PER / PEPPO: mean crossover with the winning child."""
+from aquashield.core.backend import LOCAL, Backend
+from aquashield.core.contract import ActionMode
+from aquashield.sim_fmu.scenario import Scenario, TargetMode, load_scenario
+from aquashield.training.nets import PolicyNet
+from aquashield.training.options import Blend
 
 
 @dataclass(frozen=True)
@@ -130,7 +123,7 @@ def _evaluate_group(args) -> list[TourResult]:
     """Worker: sails the tour with each individual on its own boat of one vector env."""
     factory, individuals, scenario, seed, keep_transitions = args
     torch.set_num_threads(1)
-    from sim_fmu.vector_env import AquaticNavVectorEnv
+    from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
 
     sc = load_scenario(scenario)
     if sc.targets.mode is not TargetMode.SEQUENCE:

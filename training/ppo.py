@@ -22,7 +22,7 @@ whole per-environment sequences (minibatches of environments), run by ``nn.LSTM`
 the state at the rollout's start and zeroed at every episode start inside it. The critic
 is feed-forward in both architectures (it is never exported).
 
-With a ``teacher`` (:class:`training.teacher.Teacher`, a trained discrete policy) the loss
+With a ``teacher`` (:class:`aquashield.training.teacher.Teacher`, a trained discrete policy) the loss
 also holds ``teacher_weight`` times the squared distance of the policy's mean command to
 the teacher's command on each visited observation (kickstarting, Schmitt et al., 2018); the
 rollouts stay the learner's own.
@@ -35,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from training.nets import Arch, PolicyNet, ValueNet, zero_state_where
-from training.teacher import Teacher
+from aquashield.training.nets import Arch, PolicyNet, ValueNet, zero_state_where
+from aquashield.training.teacher import Teacher
 
 
 @dataclass(frozen=True)

@@ -40,8 +40,8 @@ import numpy as np
 import torch
 from torch.nn import functional
 
-from training.nets import LSTM_SIZE, N_ACTIONS, Arch, QNet, zero_state_where
-from training.replay import NStep, PrioritizedReplay, Transition
+from aquashield.training.nets import LSTM_SIZE, N_ACTIONS, Arch, QNet, zero_state_where
+from aquashield.training.replay import NStep, PrioritizedReplay, Transition
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ its ``policy.onnx``, verified, with shield index and report, and the other model
 ``best/``, the ones with the highest training success rate, as the paper selects them), or
 with ``candidates="policy"`` each run's ``policy.onnx`` alone; with ``candidates="ensemble"``
 all of the runs' best-k models together form one model whose output is the mean of theirs
-(:mod:`training.ensemble`), which is verified and tested like a single one. Every candidate flies the
+(:mod:`aquashield.training.ensemble`), which is verified and tested like a single one. Every candidate flies the
 evaluation scenario's fixed targets through the runtime's policy code; the one that reaches
 the most is chosen (ties: the higher training success rate), as the paper selects a policy
 on hand-designed targets rather than on the training curve. A chosen model other than the
@@ -29,12 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-NAMES = ("discrete", "continuous")
-"""Shipped policy names: a run of a discrete policy (value-based, or distill --student discrete) fills
-``discrete``, a run of a continuous one ``continuous``."""
-CANDIDATES = ("best-k", "policy", "ensemble")
-"""Which models of each run compete: its best-k models (``policy.onnx`` among them) or ``policy.onnx`` alone;
-or, ``ensemble``, none competes: every best-k model of every run joins one averaging ensemble."""
+from aquashield.training.options import SHIPPED_NAMES as NAMES
+from aquashield.training.options import Candidates
+
+CANDIDATES = tuple(c.value for c in Candidates)
+"""Which models of each run compete (:class:`~aquashield.training.options.Candidates`): its best-k models
+(``policy.onnx`` among them) or ``policy.onnx`` alone; or, ``ensemble``, none competes: every best-k model
+of every run joins one averaging ensemble. Shipped policy names (``NAMES``): a run of a discrete policy
+(value-based, or distill --student discrete) fills ``discrete``, a run of a continuous one ``continuous``."""
 
 
 class ShipError(ValueError):
@@ -55,14 +57,14 @@ class ShipConfig:
     seed: int = 0
     run_by: str | None = None
     """The command that trained the runs (a benchmark), recorded beside each run's own."""
-    candidates: str = "best-k"
+    candidates: Candidates = Candidates.BEST_K
     verify_timeout_s: float = 30.0
     """Seconds per property when the chosen model is not the run's verified ``policy.onnx``."""
     workers: int = 2
 
 
 def _candidate(run: Path, name: str) -> dict:
-    from training.train import Algo  # torch: only when shipping, not for the CLI's parser
+    from aquashield.training.train import Algo  # torch: only when shipping, not for the CLI's parser
 
     need = [run / "summary.json", run / "policy.onnx", run / "policy.shield", run / "report" / "report.md"]
     missing = [str(p) for p in need if not p.exists()]
@@ -111,8 +113,8 @@ def candidate_models(run: Path, candidates: str = "best-k") -> list[Path]:
 
 def ship(cfg: ShipConfig, log=print) -> dict:
     """Selects, tests and installs the policy; returns its provenance."""
-    from aquashield.evaluate import evaluate_policy
-    from runtime.policy import Policy
+    from aquashield.runtime.policy import Policy
+    from aquashield.sim_fmu.evaluate import evaluate_policy
 
     _check_name_and_timeout(cfg.name, cfg.verify_timeout_s)
     if not cfg.runs:
@@ -144,15 +146,15 @@ def ship(cfg: ShipConfig, log=print) -> dict:
             index, report, verification = run / "policy.shield", run / "report", summary.get("verification", [])
             verified_by = "aquashield train (the run's own verification)"
         else:
-            from training.train import verify_policy
+            from aquashield.training.train import verify_policy
 
             log(f"verifying {model} (it is not the run's verified policy.onnx)")
             index, report = stage / "verified.shield", stage / "verified_report"
             # _candidate checked that every run's algorithm makes the policy family cfg.name names
             verification = verify_policy(model, cfg.name == "discrete", run_scenario(summary),
                                          cfg.verify_timeout_s, cfg.workers, index, report)
-            verified_by = (f"aquashield ship: training.train.verify_policy, {cfg.verify_timeout_s:g} s per property, "
-                           f"the state bounded over the {run_scenario(summary)!r} scenario's episode")
+            verified_by = (f"aquashield ship: aquashield.training.train.verify_policy, {cfg.verify_timeout_s:g} s "
+                           f"per property, the state bounded over the {run_scenario(summary)!r} scenario's episode")
         test, shielded = _test_both(cfg, model, index, log)
         prov = _provenance(cfg, scored, chosen, test, shielded, sha, verification, verified_by)
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
@@ -169,7 +171,7 @@ def _check_name_and_timeout(name: str, verify_timeout_s: float) -> None:
 
 
 def _test_both(cfg: ShipConfig, model: Path, index: Path, log) -> tuple[dict, dict]:
-    from aquashield.evaluate import evaluate_policy
+    from aquashield.sim_fmu.evaluate import evaluate_policy
 
     test = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed)
     shielded = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed, shield=index)
@@ -182,9 +184,9 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
     """Every best-k model of every run averaged into one, verified, tested and installed."""
     import onnx
 
-    from aquashield.evaluate import evaluate_policy
-    from training.ensemble import EnsembleError, average_models
-    from training.train import verify_policy
+    from aquashield.sim_fmu.evaluate import evaluate_policy
+    from aquashield.training.ensemble import EnsembleError, average_models
+    from aquashield.training.train import verify_policy
 
     members, runs, seen = [], [], set()
     for run in cfg.runs:
@@ -228,17 +230,18 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
             "training_success_rate": round(float(np.mean([float(e.get("success_rate", "nan")) for e in listing])), 4),
             "model": f"ensemble of {len(members)} models of {len(cfg.runs)} runs",
             "selected_as": ("the mean of the outputs of every best-k model (policy.onnx among them) of the runs, "
-                            "one feed-forward model (training.ensemble.average_models)"),
+                            "one feed-forward model (aquashield.training.ensemble.average_models)"),
             "selected_by": _ship_command(cfg),
             "members": listing,
             "evaluation_scenario_targets": {
                 "reached": ev["reached"], "episodes": cfg.eval_episodes,
-                "how": (f"aquashield.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, "
+                "how": (f"aquashield.sim_fmu.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, "
                         f"seed={cfg.seed})")},
             **_test_records(cfg, test, shielded),
             "onnx_sha256": sha,
             "verification": verification,
-            "verified_by": (f"aquashield ship: training.train.verify_policy, {cfg.verify_timeout_s:g} s per property"),
+            "verified_by": (f"aquashield ship: aquashield.training.train.verify_policy, {cfg.verify_timeout_s:g} s "
+                            "per property"),
         }
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
     finally:
@@ -259,13 +262,14 @@ def _test_records(cfg: ShipConfig, test: dict, shielded: dict) -> dict:
     return {
         "test_scenario_targets_unshielded_env": {
             **{k: v for k, v in test.items() if k != "steps"},
-            "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}): "
-                    "AquaticNavEnv, the ONNX policy through runtime.policy.Policy, the vehicle's leg brake as "
-                    "leg_brake")},
+            "how": (f"aquashield.sim_fmu.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, "
+                    f"seed={cfg.seed}): AquaticNavEnv, the ONNX policy through aquashield.runtime.policy.Policy, "
+                    "the vehicle's leg brake as leg_brake")},
         "test_scenario_targets_shielded_env": {
             **{k: v for k, v in shielded.items() if k != "steps"},
-            "how": (f"aquashield.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, seed={cfg.seed}, "
-                    "shield=index): every decision through runtime.guard.ShieldGuard, the leg brake as leg_brake; "
+            "how": (f"aquashield.sim_fmu.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, "
+                    f"seed={cfg.seed}, shield=index): every decision through aquashield.runtime.guard.ShieldGuard, "
+                    "the leg brake as leg_brake; "
                     "each episode also flown unshielded from the same snapshot (unshielded_paired, "
                     "shield_caused_collisions, shield_prevented_collisions)")},
     }
@@ -296,7 +300,8 @@ def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict,
         "evaluation_scenario_targets": {
             "reached": reached, "episodes": cfg.eval_episodes,
             "candidates": {str(s[2]): s[0] for s in scored},
-            "how": f"aquashield.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, seed={cfg.seed})"},
+            "how": (f"aquashield.sim_fmu.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, "
+                    f"seed={cfg.seed})")},
         **_test_records(cfg, test, shielded),
         "onnx_sha256": sha,
         "verification": verification,
@@ -340,13 +345,13 @@ class ReshieldConfig:
 
 def reshield(cfg: ReshieldConfig, log=print) -> dict:
     """Verifies an installed policy again against the current property file of its family
-    (:func:`training.train.property_file`), flies the test scenario again with the new index,
+    (:func:`aquashield.training.train.property_file`), flies the test scenario again with the new index,
     and installs the index, report and provenance; the model is unchanged. The provenance
     keeps the verification and test records it replaces (and an earlier rebuild's record)
     under ``reshielded.before``, with the reason, the commit that replaced them and each
     property's hash as the index header records it (of its boxes and conditions, not the
     file's comments). Returns the provenance."""
-    from training.train import git_commit, property_file, verify_policy
+    from aquashield.training.train import git_commit, property_file, verify_policy
 
     _check_name_and_timeout(cfg.name, cfg.verify_timeout_s)
     if not cfg.why.strip():
@@ -378,8 +383,9 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
         before = {k: prov[k] for k in ("verification", "verified_by", *records, "reshielded") if k in prov}
         prov |= records
         prov["verification"] = verification
-        prov["verified_by"] = (f"aquashield reshield: training.train.verify_policy, {cfg.verify_timeout_s:g} s per "
-                               f"property, the state bounded over the {cfg.scenario!r} scenario's episode")
+        prov["verified_by"] = (f"aquashield reshield: aquashield.training.train.verify_policy, "
+                               f"{cfg.verify_timeout_s:g} s per property, the state bounded over the "
+                               f"{cfg.scenario!r} scenario's episode")
         prov["reshielded"] = {"why": cfg.why, "commit": git_commit(), "properties": spec.name,
                               "properties_sha256": _property_hashes(spec), "before": before}
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
@@ -389,7 +395,7 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
 
 
 def _property_hashes(spec: Path) -> dict[str, str]:
-    """Each property's SHA-256 as :mod:`shield.index` records it in the index header."""
-    from shield.spec import load_decision_properties
+    """Each property's SHA-256 as :mod:`aquashield.core.index` records it in the index header."""
+    from aquashield.shield.spec import load_decision_properties
 
     return {p.name: p.sha256() for p in load_decision_properties(spec)}

@@ -6,10 +6,10 @@ student visits. Here the teacher is a feed-forward discrete policy of the ONNX c
 (output ``q`` [N, 7]); its action on an observation is the motor command of its argmax in
 its own motor table, which is a point of the continuous learner's action space. The
 continuous learner (PPO, GPPO, PEPPO) adds ``teacher_weight`` times the squared distance of
-its mean command to that point (see :class:`training.ppo.PPO`).
+its mean command to that point (see :class:`aquashield.training.ppo.PPO`).
 
 The teacher is checked through the runtime's own reading of the contract
-(:class:`runtime.policy.Policy`), so a file the runtime would refuse is refused here with
+(:class:`aquashield.runtime.policy.Policy`), so a file the runtime would refuse is refused here with
 the same reason.
 """
 
@@ -19,15 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_fmu.contract import N_OBS
-from training.errors import TrainError
+from aquashield.core.contract import N_OBS
+from aquashield.training.errors import TrainError
 
 
 class Teacher:
     """Motor commands of a discrete policy for batches of observations."""
 
     def __init__(self, path: str | Path, motor_range: tuple[float, float] = (-1.0, 1.0)):
-        from runtime.policy import Policy, PolicyError
+        from aquashield.runtime.policy import Policy, PolicyError
 
         self.path = Path(path)
         if not self.path.is_file():

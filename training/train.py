@@ -36,51 +36,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from aquashield.backend import LOCAL, Backend
-from aquashield.files import write_atomic
-from sim_fmu.contract import LEG_BRAKE, ActionMode
-from sim_fmu.scenario import Scenario, check_collision_margin, load_scenario, with_collision_margin
-from sim_fmu.vector_env import AquaticNavVectorEnv
-from training.distill import Distill, DistillConfig
-from training.errors import TrainError
-from training.export import check_export, export_policy, policy_metadata
-from training.nets import Arch, PolicyNet, QNet
-from training.population import Blend, Evaluator, PopulationConfig, population_phase
-from training.ppo import PPO, PPOConfig
-from training.rainbow import Rainbow, RainbowConfig
-from training.replay import NStep
-from training.teacher import Teacher
+from aquashield.core.backend import LOCAL, Backend
+from aquashield.core.contract import LEG_BRAKE, ActionMode
+from aquashield.core.files import write_atomic
+from aquashield.shield.spec import PROPERTY_DIR
+from aquashield.sim_fmu.scenario import Scenario, check_collision_margin, load_scenario, with_collision_margin
+from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
+from aquashield.training.distill import Distill, DistillConfig
+from aquashield.training.errors import TrainError
+from aquashield.training.export import check_export, export_policy, policy_metadata
+from aquashield.training.nets import Arch, PolicyNet, QNet
+from aquashield.training.options import Algo
+from aquashield.training.population import Blend, Evaluator, PopulationConfig, population_phase
+from aquashield.training.ppo import PPO, PPOConfig
+from aquashield.training.rainbow import Rainbow, RainbowConfig
+from aquashield.training.replay import NStep
+from aquashield.training.teacher import Teacher
 
-PROPERTIES = Path(__file__).resolve().parents[1] / "shield" / "properties"
 WINDOW = 100
 CHECKPOINT_VERSION = 1
-
-
-class Algo(Enum):
-    RAINBOW = "rainbow"
-    PPO = "ppo"
-    GRAINBOW = "grainbow"
-    GPPO = "gppo"
-    PER = "per"
-    PEPPO = "peppo"
-    DISTILL = "distill"
-    """Not one of the paper's six: a student, continuous or discrete (``DistillConfig.student``),
-    fitted to a discrete teacher by DAgger (:mod:`training.distill`)."""
-
-    @property
-    def value_based(self) -> bool:
-        return self in (Algo.RAINBOW, Algo.GRAINBOW, Algo.PER)
-
-    @property
-    def blend(self) -> Blend | None:
-        return {Algo.GRAINBOW: Blend.REPLACE, Algo.GPPO: Blend.REPLACE, Algo.PER: Blend.CROSSOVER,
-                Algo.PEPPO: Blend.CROSSOVER}.get(self)
-
-    def replays_evaluation(self, arch: Arch) -> bool:
-        """Whether a share of the population's evaluation transitions goes into the learner's
-        replay: a feed-forward Rainbow's (the recurrent replay would need the state, which the
-        evaluation does not record)."""
-        return self.value_based and self.blend is not None and arch is Arch.MLP
 
 
 @dataclass(frozen=True)
@@ -117,7 +91,7 @@ class TrainConfig:
     """Where the population's evaluation and the verifier run (local processes or Ray)."""
     teacher: Path | None = None
     """A discrete policy ONNX whose motor commands a policy-gradient learner is pulled
-    towards (kickstarting, :mod:`training.teacher`); None: no teacher."""
+    towards (kickstarting, :mod:`aquashield.training.teacher`); None: no teacher."""
     rainbow: RainbowConfig = field(default_factory=RainbowConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
@@ -127,7 +101,7 @@ class TrainConfig:
     on the training scenario and on the population's evaluation tour alike
     (``episode.collision_margin_m``); None: each scenario's own (0 in the shipped ones)."""
     leg_brake: bool = False
-    """Fly the training episodes with the vehicle's leg brake (``sim_fmu.contract.LEG_BRAKE``),
+    """Fly the training episodes with the vehicle's leg brake (``aquashield.core.contract.LEG_BRAKE``),
     as the daemon flies the policy: a distilled student then visits the states the brake
     leaves the boat in. For ``distill`` only: an RL learner would credit its action with the
     steps in which the brake ignored it."""
@@ -186,7 +160,7 @@ def make_agent(cfg: TrainConfig) -> Rainbow | PPO | Distill:
         return Rainbow(cfg.arch, cfg.num_envs, cfg.rainbow, cfg.seed)
     teacher = None if cfg.teacher is None else Teacher(cfg.teacher, cfg.ppo.motor_range)
     if cfg.algo is Algo.DISTILL:
-        from shield.spec import load_decision_properties
+        from aquashield.shield.spec import load_decision_properties
 
         return Distill(cfg.arch, cfg.num_envs, cfg.distill, cfg.seed, teacher, cfg.ppo.motor_range,
                        load_decision_properties(property_file(cfg.discrete)))
@@ -507,7 +481,7 @@ class Trainer:
 
 def property_file(discrete: bool) -> Path:
     """The shipped properties of a discrete or a continuous policy."""
-    return PROPERTIES / ("paper_discrete.toml" if discrete else "paper_continuous.toml")
+    return PROPERTY_DIR / ("paper_discrete.toml" if discrete else "paper_continuous.toml")
 
 
 def verify_policy(model: Path, discrete: bool, scenario: str, timeout_s: float, workers: int, index: Path,
@@ -515,8 +489,8 @@ def verify_policy(model: Path, discrete: bool, scenario: str, timeout_s: float, 
     """Verifies a trained policy on the shipped properties of its action family (the LSTM
     state bounded over the scenario's episode length) and writes its shield index and
     report; returns one summary row per property."""
-    from shield.verify import VerifyConfig, run_verify
-    from sim_fmu.nav import CONTROL_PERIOD_S
+    from aquashield.shield.verify import VerifyConfig, run_verify
+    from aquashield.sim_fmu.nav import CONTROL_PERIOD_S
 
     spec = property_file(discrete)
     horizon = round(load_scenario(scenario).episode.time_limit_s / CONTROL_PERIOD_S)

@@ -33,9 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_fmu.contract import pwm_to_power
-from sim_fmu.fmu import BatchFmu, ResetRequest
-from sim_fmu.scenario import Scenario, load_scenario
+from aquashield.core.contract import pwm_to_power
+from aquashield.sim_fmu.fmu import BatchFmu, ResetRequest
+from aquashield.sim_fmu.scenario import Scenario, load_scenario
 
 MAGIC_16, MAGIC_32 = 18458, 29569
 GRAVITY = 9.80665

@@ -1,7 +1,7 @@
 """``aquashield sitl``: the FMU boat as an ArduPilot-Rover-like MAVLink 2 vehicle.
 
 The loop runs in 0.1 s frames of simulated time. Each frame it handles the messages
-that arrived, steps the :class:`~sim_fmu.sitl.vehicle.Vehicle`, and sends the telemetry
+that arrived, steps the :class:`~aquashield.sim_fmu.sitl.vehicle.Vehicle`, and sends the telemetry
 that is due. Pacing:
 
 * ``realtime`` / ``N``: simulated time runs at 1x / N x the wall clock;
@@ -30,11 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from aquashield.files import write_atomic
-from sim_fmu.scenario import Faults, Scenario, StartMode, load_scenario
-from sim_fmu.sitl.link import Link, mavlink, whole_number
-from sim_fmu.sitl.params import PARAMS, SPECS, ParamError, ParamStore
-from sim_fmu.sitl.vehicle import Mode, Vehicle, Waypoint
+from aquashield.core.files import write_atomic
+from aquashield.core.mavlink import encode_obstacle_distance, mavlink, whole_number
+from aquashield.sim_fmu.scenario import Faults, Scenario, StartMode, load_scenario
+from aquashield.sim_fmu.sitl.link import Link
+from aquashield.sim_fmu.sitl.params import PARAMS, SPECS, ParamError, ParamStore
+from aquashield.sim_fmu.sitl.vehicle import Mode, Vehicle, Waypoint
 
 FRAME_S = 0.1
 FRAMES_PER_S = 10
@@ -504,12 +505,7 @@ class Sitl:
         elif name == "OBSTACLE_DISTANCE":
             if v.lidar_down():
                 return
-            rng = self.scenario.sensors.lidar_range_m
-            max_cm = round(rng * 100)
-            cm = [max_cm + 1 if r >= rng - 1e-6 else round(r * 100) for r in v.lidar_m()]
-            self.send(mav.obstacle_distance_encode(t_us, mavlink.MAV_DISTANCE_SENSOR_LASER,
-                                                   cm + [65535] * (72 - len(cm)), 13, 10, max_cm,
-                                                   180.0 / 14.0, -90.0, mavlink.MAV_FRAME_BODY_FRD))
+            self.send(encode_obstacle_distance(mav, t_us, v.lidar_m(), self.scenario.sensors.lidar_range_m))
         elif name == "SERVO_OUTPUT_RAW":
             left, right = (v.power_to_pwm(ch, float(p)) for ch, p in zip((1, 3), v.motors, strict=True))
             self.send(mav.servo_output_raw_encode(t_us & 0xFFFFFFFF, 0, left, 0, right, *([0] * 13)))

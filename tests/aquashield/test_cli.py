@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from fmpy.validation import validate_fmu
 
 EXE = [sys.executable, "-m", "aquashield.cli"]
@@ -20,7 +19,7 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 def test_help_lists_the_subcommands():
     out = run("--help")
     assert out.returncode == 0
-    for cmd in ("fmu", "bench", "demo", "tour", "train", "verify", "sitl", "run"):
+    for cmd in ("fmu", "bench", "demo", "train", "verify", "sitl", "run"):
         assert cmd in out.stdout
 
 
@@ -40,12 +39,10 @@ def test_fmu_info_prints_parameters_and_boat_variables():
 def test_bad_arguments_get_a_message_not_a_traceback(tmp_path):
     out = run("fmu", "build", "--boats", "0")
     assert out.returncode == 2 and "must be at least 1" in out.stderr
-    out = run("tour", "--scenario", "nowhere", "--out", str(tmp_path))
+    out = run("demo", "--scenario", "nowhere", "--out", str(tmp_path / "demo"))
     assert out.returncode == 2 and "no scenario named 'nowhere'" in out.stderr
     assert "Traceback" not in out.stderr
-    out = run("tour", "--scenario", "varied", "--out", str(tmp_path / "varied"))
-    assert out.returncode == 2 and "draws a new obstacle layout every episode" in out.stderr
-    assert not (tmp_path / "varied").exists()  # refused before anything is written
+    assert not (tmp_path / "demo").exists()  # refused before anything is written
     for seeds, message in (("1,x", "'1,x' is not a comma-separated list of seeds"),
                            ("0,0", "'0,0': expected distinct non-negative seeds")):
         out = run("bench", "train", "--seeds", seeds, "--out", str(tmp_path / "bench"))
@@ -90,17 +87,6 @@ def test_bench_sim_prints_all_four_figures_and_the_ratio():
     for label in ("(a) C harness", "(b) Python fast path, N=1", "(c) Python fast path, N=8", "(d) vector env",
                   "ratio (d)/(a)"):
         assert label in out.stdout
-
-
-@pytest.mark.slow
-def test_tour_writes_a_summary_and_a_trajectory_png(tmp_path):
-    out = run("tour", "--out", str(tmp_path), "--episodes", "3", "--quiet")
-    assert out.returncode == 0, out.stderr
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["episodes"] == 3
-    assert summary["targets_reached"] + summary["collisions"] + summary["timeouts"] == 3
-    png = (tmp_path / "trajectory.png").read_bytes()
-    assert png.startswith(b"\x89PNG") and len(png) > 10_000
 
 
 def test_train_runs_as_a_process_and_refuses_bad_requests(tmp_path):

@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aquashield.backend import LOCAL, Backend
-from shield.bab import Method, verify
-from shield.index import write_index
-from shield.network import load_onnx
-from shield.spec import load_spec
-from shield.verify import extend_with_state_invariant
+from aquashield.core.backend import LOCAL, Backend
+from aquashield.core.index import write_index
+from aquashield.shield.bab import Method, verify
+from aquashield.shield.network import load_onnx
+from aquashield.shield.spec import load_spec
+from aquashield.shield.verify import extend_with_state_invariant
 
 ROOT = Path(__file__).resolve().parents[2]
 POLICY = ROOT / "policies" / "discrete.onnx"
@@ -71,8 +71,9 @@ def _kill_one(task: str, until, timeout_s: float = 120.0) -> int:
 
 # ------------------------------------------------------------------ the core stays Ray-free
 def test_the_core_and_the_runtime_never_import_ray():
-    code = ("import sys, aquashield.cli, aquashield.backend, runtime.daemon, shield.verify, shield.bab, "
-            "sim_fmu.env, training.train, training.bench_train; aquashield.cli.build_parser(); "
+    code = ("import sys, aquashield.cli, aquashield.core.backend, aquashield.runtime.daemon, aquashield.shield.verify, "
+            "aquashield.shield.bab, aquashield.sim_fmu.env, aquashield.training.train, aquashield.bench.train; "
+            "aquashield.cli.build_parser(); "
             "print(sorted(m for m in sys.modules if m == 'ray' or m.startswith('ray.')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr
@@ -148,8 +149,8 @@ def test_a_killed_verification_worker_loses_nothing(ray_cluster, tmp_path):
 def test_population_evaluation_on_ray_equals_local(ray_cluster):
     import functools
 
-    from training.nets import Arch, QNet
-    from training.population import Evaluator, Individual, PopulationConfig, mutate, policy_params
+    from aquashield.training.nets import Arch, QNet
+    from aquashield.training.population import Evaluator, Individual, PopulationConfig, mutate, policy_params
 
     torch = pytest.importorskip("torch")
     torch.manual_seed(3)
@@ -175,10 +176,10 @@ def _metrics(path: Path) -> list[list[str]]:
 
 
 def test_training_with_population_phases_on_ray_equals_local(ray_cluster, tmp_path):
-    from training.nets import Arch
-    from training.population import PopulationConfig
-    from training.rainbow import RainbowConfig
-    from training.train import Algo, TrainConfig, train
+    from aquashield.training.nets import Arch
+    from aquashield.training.population import PopulationConfig
+    from aquashield.training.rainbow import RainbowConfig
+    from aquashield.training.train import Algo, TrainConfig, train
 
     base = TrainConfig(Algo.PER, tmp_path / "local", Arch.MLP, seed=2, episodes=24, num_envs=4, checkpoint_every=8,
                        best_k=2, verify=False, progress=False,
@@ -193,14 +194,14 @@ def test_training_with_population_phases_on_ray_equals_local(ray_cluster, tmp_pa
 
 # ------------------------------------------------------------------ the sweep
 def _sweep(out: Path, backend: Backend, algos: tuple[str, ...], episodes: int):
-    from training.bench_train import BenchTrainConfig
+    from aquashield.bench.train import BenchTrainConfig
 
     return BenchTrainConfig(out, seeds=(0,), episodes=episodes, algos=algos, arch="mlp", jobs=2, verify=False,
                             backend=backend)
 
 
 def test_a_sweep_on_ray_equals_the_local_sweep(ray_cluster, tmp_path):
-    from training.bench_train import run, summarise
+    from aquashield.bench.train import run, summarise
 
     for kind, backend in (("local", LOCAL), ("ray", RAY)):
         run(_sweep(tmp_path / kind, backend, ("rainbow", "ppo"), 20), progress=False)
@@ -213,7 +214,7 @@ def test_a_sweep_on_ray_equals_the_local_sweep(ray_cluster, tmp_path):
 
 @pytest.mark.slow
 def test_a_killed_training_worker_resumes_from_its_checkpoint(ray_cluster, tmp_path):
-    from training.bench_train import run
+    from aquashield.bench.train import run
 
     episodes = 260
     run(_sweep(tmp_path / "local", LOCAL, ("ppo",), episodes), progress=False)

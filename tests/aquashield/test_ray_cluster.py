@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from sim_fmu.sitl.link import free_udp_port
+from aquashield.core.mavlink import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 RAY_CLI = Path(sys.executable).parent / "ray"

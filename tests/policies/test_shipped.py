@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from shield.index import load_index
-from shield.spec import load_decision_properties
-from training.train import property_file
+from aquashield.core.index import load_index
+from aquashield.shield.spec import load_decision_properties
+from aquashield.training.train import property_file
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
 TEACHER = POLICIES / "teacher" / "discrete.onnx"
@@ -57,11 +57,11 @@ def test_index_is_over_the_properties_as_they_are_now(name):
 @pytest.mark.parametrize("name", ["discrete", "continuous"])
 @pytest.mark.parametrize("shielded", [False, True], ids=["unshielded", "shielded"])
 def test_shipped_policy_still_reaches_its_recorded_success_rate(name, shielded):
-    from aquashield.evaluate import evaluate_policy
+    from aquashield.sim_fmu.evaluate import evaluate_policy
 
     key = "test_scenario_targets_shielded_env" if shielded else "test_scenario_targets_unshielded_env"
     prov = json.loads((POLICIES / f"{name}.provenance.json").read_text())[key]
-    from sim_fmu.contract import LegBrake
+    from aquashield.core.contract import LegBrake
 
     brake = LegBrake(**prov["leg_brake"]) if "leg_brake" in prov else None  # as it was measured
     r = evaluate_policy(POLICIES / f"{name}.onnx", "test", prov["episodes"], 0,

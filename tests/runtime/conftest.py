@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from runtime.daemon import Daemon, RuntimeConfig
-from runtime.reference_policy import write_reference_policy
-from sim_fmu.geodesy import ned_to_geodetic
-from sim_fmu.scenario import Scenario, load_scenario
-from sim_fmu.sitl.link import free_udp_port
-from sim_fmu.sitl.server import Sitl, SitlConfig
+from aquashield.core.geodesy import ned_to_geodetic
+from aquashield.core.mavlink import free_udp_port
+from aquashield.policies.reference import write_reference_policy
+from aquashield.runtime.daemon import Daemon, RuntimeConfig
+from aquashield.sim_fmu.scenario import Scenario, load_scenario
+from aquashield.sim_fmu.sitl.server import Sitl, SitlConfig
 
 HARBOUR = Path(__file__).with_name("harbour.toml")
 COMPANION = 245

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from sim_fmu.scenario import Faults
+from aquashield.sim_fmu.scenario import Faults
 
 
 def _decisions(pair) -> list[dict]:
@@ -29,7 +29,7 @@ def test_daemon_sails_the_mission_among_obstacles_and_waves(pair, discrete):
     home = p.daemon.origin
     n_true, e_true = v.local(*v.geodetic(*v.position))
     est = p.daemon.est.x
-    from sim_fmu.geodesy import geodetic_to_ned
+    from aquashield.core.geodesy import geodetic_to_ned
 
     hn, he = geodetic_to_ned(*home, *v.origin)
     assert np.hypot(est[0] + hn - n_true, est[1] + he - e_true) < 1.5
@@ -39,8 +39,8 @@ def test_daemon_sails_the_mission_among_obstacles_and_waves(pair, discrete):
 def test_leg_brake_stops_the_boat_before_a_target_behind_it(pair, tmp_path, angle):
     from dataclasses import replace
 
-    from runtime.daemon import RuntimeConfig
-    from sim_fmu.scenario import load_scenario
+    from aquashield.runtime.daemon import RuntimeConfig
+    from aquashield.sim_fmu.scenario import load_scenario
 
     from .conftest import HARBOUR, mission_file
 
@@ -79,7 +79,7 @@ def _crafted_index(tmp_path, policy, forbidden: list[int]):
     a depth-0 verification leaves the root violated or unknown, so it is in force everywhere."""
     from pathlib import Path
 
-    from shield.verify import VerifyConfig, run_verify
+    from aquashield.shield.verify import VerifyConfig, run_verify
 
     spec = tmp_path / "crafted.toml"
     spec.write_text("outputs = 7\n\n[[property]]\nname = \"no_right\"\n"
@@ -91,7 +91,7 @@ def _crafted_index(tmp_path, policy, forbidden: list[int]):
 
 
 def test_shield_replaces_actions_the_index_forbids(pair, tmp_path):
-    from runtime.reference_policy import write_reference_policy
+    from aquashield.policies.reference import write_reference_policy
 
     policy = write_reference_policy(tmp_path / "ref.onnx", True, distance_max_m=84.85)
     index = _crafted_index(tmp_path, policy, [0, 1, 2])
@@ -147,10 +147,10 @@ def test_failsafe_when_the_sitl_process_is_killed(tmp_path):
     import threading
     import time
 
-    from runtime.daemon import Daemon, RuntimeConfig
-    from runtime.reference_policy import write_reference_policy
-    from sim_fmu.scenario import load_scenario
-    from sim_fmu.sitl.link import free_udp_port
+    from aquashield.core.mavlink import free_udp_port
+    from aquashield.policies.reference import write_reference_policy
+    from aquashield.runtime.daemon import Daemon, RuntimeConfig
+    from aquashield.sim_fmu.scenario import load_scenario
     from tests.processes import wait_until, wait_until_serving
     from tests.runtime.conftest import HARBOUR, mission_file
 
@@ -225,9 +225,9 @@ def test_decision_log_survives_a_killed_daemon(tmp_path):
     import sys
     import time
 
-    from runtime.reference_policy import write_reference_policy
-    from sim_fmu.scenario import load_scenario
-    from sim_fmu.sitl.link import free_udp_port
+    from aquashield.core.mavlink import free_udp_port
+    from aquashield.policies.reference import write_reference_policy
+    from aquashield.sim_fmu.scenario import load_scenario
     from tests.processes import wait_until_serving
     from tests.runtime.conftest import HARBOUR, mission_file
 
@@ -269,8 +269,8 @@ def test_daemon_process_stops_cleanly_on_sigterm(tmp_path):
     import sys
     import time
 
-    from runtime.reference_policy import write_reference_policy
-    from sim_fmu.sitl.link import free_udp_port
+    from aquashield.core.mavlink import free_udp_port
+    from aquashield.policies.reference import write_reference_policy
     from tests.processes import wait_until_serving
 
     policy = write_reference_policy(tmp_path / "ref.onnx")

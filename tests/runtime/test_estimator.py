@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from runtime.estimator import EstimatorConfig, StateEstimator, observation_box
-from sim_fmu.contract import build_observation, target_geometry, wrap_pi
+from aquashield.core.contract import build_observation, target_geometry, wrap_pi
+from aquashield.runtime.estimator import EstimatorConfig, StateEstimator, observation_box
 
 
 def _track(T=30.0, dt=0.1, seed=0):
@@ -85,3 +85,51 @@ def test_observation_box_contains_the_observations_of_poses_in_the_uncertainty_b
                                    np.array([target[1]]))
             o = build_observation(lidar, 10.0, d, b, 70.0)[0]
             assert np.all(lo - 1e-6 <= o) and np.all(o <= hi + 1e-6), (target, o - lo, hi - o)
+
+
+def test_the_filter_is_filterpys_extended_kalman_filter_step_by_step():
+    """The daemon's EKF against filterpy.kalman.ExtendedKalmanFilter fed the same F, Q, H, R and
+    measurements (filterpy is the reference; the daemon does not import it)."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from aquashield.runtime.estimator import _heading_residual
+
+    t, n, e, psi, gps, comp = _track(T=20.0)
+    est = StateEstimator()
+    est.update_gps(t[0], *gps[0])
+    est.update_compass(t[0], comp[0])
+    ref = ExtendedKalmanFilter(dim_x=5, dim_z=2)
+    ref.x, ref.P = est.kf.x.copy(), est.kf.P.copy()
+    for k in range(1, len(t)):
+        est.predict(t[k])  # the daemon's F and Q for this step, and its prediction
+        ref.F, ref.Q = est.kf.F, est.kf.Q
+        x = ref.x[:, 0]  # filterpy's predict_x is the model's to supply: the same motion model
+        x[0] += x[2] * math.cos(x[3]) * est.kf.dt
+        x[1] += x[2] * math.sin(x[3]) * est.kf.dt
+        x[3] = float(wrap_pi(np.asarray(x[3] + x[4] * est.kf.dt)))
+        ref.P = ref.F @ ref.P @ ref.F.T + ref.Q
+        np.testing.assert_allclose(est.kf.x, ref.x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(est.kf.P, ref.P, rtol=1e-12, atol=1e-12)
+        if k % 2 == 0:
+            H = est._H_gps
+            est.kf.update(gps[k].reshape(2, 1), H, est._R_gps)
+            ref.update(gps[k].reshape(2, 1), lambda _x, H=H: H, lambda x, H=H: H @ x, R=est._R_gps)
+        H = est._H_psi
+        est.kf.update(np.array([[comp[k]]]), H, est._R_psi, residual=_heading_residual)
+        ref.update(np.array([[comp[k]]]), lambda _x, H=H: H, lambda x, H=H: H @ x, R=est._R_psi,
+                   residual=_heading_residual)
+        np.testing.assert_allclose(est.kf.x, ref.x, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(est.kf.P, ref.P, rtol=1e-10, atol=1e-12)
+    assert abs(est.x[2] - 2.0) < 0.3  # and it tracked the boat: 2 m/s
+
+
+def test_the_daemon_imports_neither_filterpy_nor_scipy():
+    import subprocess
+    import sys
+
+    code = ("import sys, aquashield.runtime.daemon; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'filterpy', 'scipy', 'fmpy', 'torch', 'onnx', "
+            "'gymnasium', 'matplotlib'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

@@ -17,9 +17,9 @@ from hypothesis import strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from runtime.daemon import Daemon, RuntimeConfig
-from runtime.reference_policy import write_reference_policy
-from sim_fmu.sitl.link import free_udp_port
+from aquashield.core.mavlink import free_udp_port
+from aquashield.policies.reference import write_reference_policy
+from aquashield.runtime.daemon import Daemon, RuntimeConfig
 
 
 def _valid_packets() -> list[bytes]:

@@ -8,19 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.daemon import RuntimeConfig, load_mission
-from runtime.guard import ShieldGuard, violates
-from runtime.policy import Policy, PolicyError
-from runtime.reference_policy import write_reference_policy
-from shield.index import IndexTree, ShieldIndex
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE
+from aquashield.core.index import IndexTree, ShieldIndex
+from aquashield.policies.reference import write_reference_policy
+from aquashield.runtime.daemon import RuntimeConfig, load_mission
+from aquashield.runtime.guard import ShieldGuard, violates
+from aquashield.runtime.policy import Policy, PolicyError
 
 CONT = Path(__file__).resolve().parents[2] / "shield" / "properties" / "paper_continuous.toml"
 
 
 def _tree(name, clauses, forbidden=(), n_outputs=2, bad=True):
     # A one-leaf tree over the whole domain, labelled violated or holds.
-    from shield.bab import Label
+    from aquashield.shield.bab import Label
 
     label = int(Label.VIOLATED if bad else Label.HOLDS)
     types = {"i": np.int32, "d": np.float64, "B": np.uint8}
@@ -41,7 +41,7 @@ def _discrete_guard(forbidden, repair):
 
 
 def test_discrete_guard_best_q_takes_the_best_allowed_action():
-    from shield.bab import Label
+    from aquashield.shield.bab import Label
 
     g, trees = _discrete_guard((4, 5, 6), "best-q")
     assert Label(trees[0].label[0]) is Label.VIOLATED
@@ -94,7 +94,7 @@ def test_proven_regions_are_not_in_force():
 
 
 def _paper_clauses() -> dict[str, list[dict]]:
-    from shield.spec import load_spec
+    from aquashield.shield.spec import load_spec
 
     return {s.name: [{"C": c.C.tolist(), "d": c.d.tolist()} for c in s.clauses] for s in load_spec(CONT, None, 2)}
 
@@ -218,8 +218,8 @@ def test_a_continuous_policy_flies_the_motor_range_its_metadata_declares(tmp_pat
 
 def test_recurrent_policy_state_is_carried_and_reset(tmp_path):
     torch = pytest.importorskip("torch")
-    from training.export import export_policy, policy_metadata
-    from training.nets import Arch, QNet
+    from aquashield.training.export import export_policy, policy_metadata
+    from aquashield.training.nets import Arch, QNet
 
     torch.manual_seed(0)
     net = QNet(Arch.LSTM)
@@ -242,10 +242,10 @@ def test_config_and_mission_errors_name_the_problem(tmp_path):
     c = tmp_path / "c.toml"
     for text, message in [("sysid = 245\nbogus = 1\n", "unknown key"),
                           ("gps_max_age_s = -1\n", "gps_max_age_s"),
-                          ('shield_repair = "closest"\n', "shield_repair='closest' must be one of nearest, best-q"),
+                          ('shield_repair = "closest"\n', "shield_repair = 'closest' is not one of 'nearest', 'best-q'"),
                           ('shield_repair_continuous = "closest"\n',
-                           "shield_repair_continuous='closest' must be one of ahead, nearest"),
-                          ("leg_brake_angle_deg = 200\n", r"leg_brake_angle_deg.*angle_deg=200 must be in 0\.\.180"),
+                           "shield_repair_continuous = 'closest' is not one of 'ahead', 'nearest'"),
+                          ("leg_brake_angle_deg = 200\n", r"leg_brake_angle_deg = 200.0 must be >= 0 and <= 180"),
                           ('leg_brake_max_s = "long"\n', "leg_brake_max_s")]:
         c.write_text(text)
         with pytest.raises(ValueError, match=message):
@@ -264,8 +264,8 @@ def test_link_converts_units_and_rejects_invalid_or_foreign_packets(tmp_path):
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    from runtime.link import RuntimeLink
-    from sim_fmu.sitl.link import free_udp_port
+    from aquashield.core.mavlink import free_udp_port
+    from aquashield.runtime.link import RuntimeLink
 
     port = free_udp_port()
     link = RuntimeLink(f"udpin:127.0.0.1:{port}", 245, 1, (255,))

@@ -8,9 +8,9 @@ import os
 import numpy as np
 import pytest
 
-from shield.bab import Label, Method, Outcome, ort_confirmer, verify
-from shield.network import load_onnx
-from shield.spec import Clause, Spec, argmax_clauses, load_vnnlib
+from aquashield.shield.bab import Label, Method, Outcome, ort_confirmer, verify
+from aquashield.shield.network import load_onnx
+from aquashield.shield.spec import Clause, Spec, argmax_clauses, load_vnnlib
 from tests.shield.nets import mlp
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shield.bounds import backsub_values, interval_values, symbolic_values
-from shield.network import load_onnx
+from aquashield.shield.bounds import backsub_values, interval_values, symbolic_values
+from aquashield.shield.network import load_onnx
 from tests.shield.nets import lstm_policy, mlp
 
 

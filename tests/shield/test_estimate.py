@@ -7,10 +7,10 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from shield.bab import Method, verify
-from shield.estimate import clopper_pearson, estimate_violation
-from shield.network import load_onnx
-from shield.spec import Spec, argmax_clauses
+from aquashield.shield.bab import Method, verify
+from aquashield.shield.estimate import clopper_pearson, estimate_violation
+from aquashield.shield.network import load_onnx
+from aquashield.shield.spec import Spec, argmax_clauses
 
 
 @pytest.mark.parametrize(("hits", "n", "low", "high"), [

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from shield.invariant import state_invariant
-from shield.network import load_onnx
+from aquashield.shield.invariant import state_invariant
+from aquashield.shield.network import load_onnx
 from tests.shield.nets import lstm_policy
 
 
@@ -48,7 +48,7 @@ def _sticky_lstm(tmp_path):
 def test_a_drifting_cell_state_gets_the_bounded_horizon_box(tmp_path):
     import pytest
 
-    from shield.network import NetworkError
+    from aquashield.shield.network import NetworkError
 
     net = _sticky_lstm(tmp_path)
     obs_lo, obs_hi = np.zeros(6), np.ones(6)

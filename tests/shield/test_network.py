@@ -8,7 +8,7 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper
 
-from shield.network import NetworkError, load_onnx
+from aquashield.shield.network import NetworkError, load_onnx
 from tests.shield.nets import lstm_policy, mlp
 
 

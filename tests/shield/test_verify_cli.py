@@ -8,8 +8,8 @@ import sys
 
 import numpy as np
 
-from shield.index import load_index
-from shield.network import load_onnx
+from aquashield.core.index import load_index
+from aquashield.shield.network import load_onnx
 from tests.shield.nets import mlp
 
 EXE = [sys.executable, "-m", "aquashield.cli", "verify"]
@@ -74,7 +74,7 @@ def test_recurrent_policy_gets_a_state_invariant(tmp_path):
 
 
 def test_a_spec_contains_the_union_of_its_boxes():
-    from shield.spec import Clause, Spec
+    from aquashield.shield.spec import Clause, Spec
 
     spec = Spec("two", ((np.zeros(2), np.ones(2)), (np.array([2.0, 0.0]), np.array([3.0, 1.0]))),
                 (Clause(np.eye(2), np.zeros(2)),), 2)

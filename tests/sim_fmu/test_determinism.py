@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_fmu.env import AquaticNavEnv
-from sim_fmu.fmu import BatchFmu, FmuError
-from sim_fmu.vector_env import AquaticNavVectorEnv
+from aquashield.sim_fmu.env import AquaticNavEnv
+from aquashield.sim_fmu.fmu import BatchFmu, FmuError
+from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
 from tests.conftest import col, place
 
 ACTIONS = np.random.default_rng(42).choice(7, size=400, p=[.1, .1, .15, .3, .15, .1, .1])

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, OBS_BEARING, OBS_DISTANCE, Action, ActionMode
-from sim_fmu.env import AquaticNavEnv
-from sim_fmu.scenario import Circle, Episode, Sea, Start, StartMode, TargetMode, Targets, load_scenario
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, OBS_BEARING, OBS_DISTANCE, Action, ActionMode
+from aquashield.sim_fmu.env import AquaticNavEnv
+from aquashield.sim_fmu.scenario import Circle, Episode, Sea, Start, StartMode, TargetMode, Targets, load_scenario
 
 
 def scenario_with(**kw):

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_fmu.fmu import BatchFmu, FmuError
-from sim_fmu.scenario import ScenarioError, load_scenario
+from aquashield.sim_fmu.fmu import BatchFmu, FmuError
+from aquashield.sim_fmu.scenario import ScenarioError, load_scenario
 
 
 @pytest.mark.parametrize(("params", "pattern"), [
@@ -68,7 +68,7 @@ def test_closed_fmu_cannot_step():
 
 
 def test_negative_reset_seed_is_refused(open_fmu):
-    from sim_fmu.fmu import ResetRequest
+    from aquashield.sim_fmu.fmu import ResetRequest
 
     fmu = open_fmu(1, {})
     with pytest.raises(FmuError, match=r"resetSeed = -4 is negative"):
@@ -89,7 +89,7 @@ def write(tmp_path, text: str):
     ("[current]\nspeed_spread_mps = -0.1\n", r"current\.speed_spread_mps = -0\.1 must not be negative"),
     ("[[circle]]\nnorth_m = 0\neast_m = 90\nradius_m = 1\n", r"circles\[0\] centre \(0\.0, 90\.0\) lies outside"),
     ("[targets]\nmode = 'sequence'\n", r"needs targets\.points"),
-    ("[targets]\nmode = 'spiral'\n", r"targets\.mode = 'spiral'; use one of \['random', 'sequence'\]"),
+    ("[targets]\nmode = 'spiral'\n", r"targets\.mode = 'spiral' is not one of 'random', 'sequence'"),
     ("[[circle]]\nnorth_m = 0\neast_m = 0\nradius_m = 2\n[targets]\nmode = 'sequence'\npoints = [[0.5, 0.5]]\n",
      r"targets\.points\[0\] = \(0\.5, 0\.5\) is inside or touching an obstacle"),
     ("this is not toml", r"not valid TOML"),

@@ -15,7 +15,7 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
-from sim_fmu.build import build_fmu
+from aquashield.sim_fmu.build import build_fmu
 
 BIN = Path(sys.executable).parent
 

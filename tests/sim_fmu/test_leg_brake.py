@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sim_fmu.contract import LEG_BRAKE, Action, LegBrake
-from sim_fmu.env import AquaticNavEnv
-from sim_fmu.scenario import Sea, Start, StartMode, TargetMode, Targets, load_scenario
+from aquashield.core.contract import LEG_BRAKE, Action, LegBrake
+from aquashield.sim_fmu.env import AquaticNavEnv
+from aquashield.sim_fmu.scenario import Sea, Start, StartMode, TargetMode, Targets, load_scenario
 
 
 def _out_and_back(second: tuple[float, float]):

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_fmu.contract import RAY_ANGLES_DEG
-from sim_fmu.fmu import LIDAR_FIELDS, ResetRequest
+from aquashield.core.contract import RAY_ANGLES_DEG
+from aquashield.sim_fmu.fmu import LIDAR_FIELDS, ResetRequest
 from tests.conftest import CALM, col, place
 
 RANGE = 10.0

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sim_fmu.baseline import action_kinematics
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, Action, ActionMode, check_motor_table, motor_powers
-from sim_fmu.env import AquaticNavEnv
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, Action, ActionMode, check_motor_table, motor_powers
+from aquashield.sim_fmu.baseline import action_kinematics
+from aquashield.sim_fmu.env import AquaticNavEnv
 
 
 def test_the_pivot_turns_brake_and_turn_tightest():

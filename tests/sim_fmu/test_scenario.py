@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_fmu.scenario import SCENARIO_DIR, ScenarioError, TargetMode, load_scenario, with_collision_margin
+from aquashield.sim_fmu.scenario import SCENARIO_DIR, ScenarioError, TargetMode, load_scenario, with_collision_margin
 
 
 @pytest.mark.parametrize("name", ["training", "evaluation", "test", "varied"])
@@ -116,7 +116,7 @@ def test_points_sampled_in_a_drawn_layout_clear_its_obstacles_only(tmp_path):
     ("circles = 40", "41 circles and 5 boxes .* at most 32 circles"),
     ("circle_radius_m = [2.0, 1.0]", "the low end must not exceed the high end"),
     ("box_half_width_m = [0.0, 1.0]", r"random_layout.box_half_width_m = \[0.0, 1.0\] must be positive"),
-    ("circle_radius_m = 1.0", r"must be a \[low, high\] pair"),
+    ("circle_radius_m = 1.0", r"random_layout.circle_radius_m = 1.0 must be an array of 2 entries \(float, float\)"),
 ])
 def test_bad_random_layouts_are_refused_with_the_key(tmp_path, extra, message):
     text = _varied(tmp_path).read_text()

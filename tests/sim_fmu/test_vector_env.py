@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from sim_fmu.contract import ActionMode
-from sim_fmu.scenario import Circle, Start, StartMode, TargetMode, Targets, load_scenario
-from sim_fmu.vector_env import AquaticNavVectorEnv
+from aquashield.core.contract import ActionMode
+from aquashield.sim_fmu.scenario import Circle, Start, StartMode, TargetMode, Targets, load_scenario
+from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
 
 
 def test_spaces_and_shapes():

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from training.bench_train import bootstrap_ci, iqm
+from aquashield.bench.train import bootstrap_ci, iqm
 
 
 def test_iqm_trims_a_quarter_from_each_end():
@@ -27,7 +27,7 @@ def test_bootstrap_interval_brackets_the_estimate():
 
 @pytest.mark.parametrize("algos, panels", [(("ppo", "peppo"), 1), (("per",), 1), (("rainbow", "ppo"), 2)])
 def test_the_curves_have_a_panel_per_family_that_ran(tmp_path, algos, panels):
-    from training.bench_train import BenchTrainConfig, _plot
+    from aquashield.bench.train import BenchTrainConfig, _plot
 
     cfg = BenchTrainConfig(tmp_path, (0, 1), 10, algos, "mlp", 1, 1.0, False)
     curves = {a: np.random.default_rng(0).random((2, 10)) for a in algos}

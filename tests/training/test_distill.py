@@ -11,17 +11,17 @@ import onnx
 import pytest
 import torch
 
-from runtime.guard import ShieldGuard
-from runtime.policy import Policy
-from shield.index import load_index
-from shield.spec import load_decision_properties
-from sim_fmu.vector_env import AquaticNavVectorEnv
-from training.distill import Distill, DistillConfig
-from training.errors import TrainError
-from training.nets import Arch
-from training.ship import train_command
-from training.teacher import Teacher
-from training.train import Algo, TrainConfig, resume_settings, train
+from aquashield.core.index import load_index
+from aquashield.runtime.guard import ShieldGuard
+from aquashield.runtime.policy import Policy
+from aquashield.shield.spec import load_decision_properties
+from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
+from aquashield.training.distill import Distill, DistillConfig
+from aquashield.training.errors import TrainError
+from aquashield.training.nets import Arch
+from aquashield.training.ship import train_command
+from aquashield.training.teacher import Teacher
+from aquashield.training.train import Algo, TrainConfig, resume_settings, train
 
 from .test_train import _cfg, _rows
 

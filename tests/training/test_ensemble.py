@@ -10,11 +10,11 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from runtime.policy import Policy
-from shield.network import load_onnx
-from training.ensemble import EnsembleError, average_models
-from training.export import export_policy, policy_metadata
-from training.nets import Arch, PolicyNet, QNet
+from aquashield.runtime.policy import Policy
+from aquashield.shield.network import load_onnx
+from aquashield.training.ensemble import EnsembleError, average_models
+from aquashield.training.export import export_policy, policy_metadata
+from aquashield.training.nets import Arch, PolicyNet, QNet
 
 
 def _members(tmp_path, cls, n: int, arch: Arch = Arch.MLP) -> list:

@@ -10,9 +10,9 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from shield.network import load_onnx
-from training.export import check_export, export_policy, policy_metadata
-from training.nets import Arch, PolicyNet, QNet
+from aquashield.shield.network import load_onnx
+from aquashield.training.export import check_export, export_policy, policy_metadata
+from aquashield.training.nets import Arch, PolicyNet, QNet
 
 
 @pytest.mark.parametrize("arch", list(Arch))
@@ -72,7 +72,7 @@ def test_a_wrong_export_is_caught(tmp_path):
     path = export_policy(net, tmp_path / "p.onnx", policy_metadata(net, "a", 0, "x"))
     with torch.no_grad():
         net.value.bias += 1.0
-    from training.errors import ExportError
+    from aquashield.training.errors import ExportError
 
     with pytest.raises(ExportError, match="differ by"):
         check_export(net, path)
@@ -89,7 +89,7 @@ def test_large_outputs_are_compared_relative_to_their_size(tmp_path):
     with torch.no_grad():
         scale = float(net(torch.ones(1, 17))[0].abs().max())
         net.value.bias += 2e-3 * scale
-    from training.errors import ExportError
+    from aquashield.training.errors import ExportError
 
     with pytest.raises(ExportError, match="relative above 1"):
         check_export(net, path)

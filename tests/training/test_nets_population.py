@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from training.nets import Arch, Body, QNet
-from training.population import PopulationConfig, crossover, load_params, mutate, policy_params
+from aquashield.training.nets import Arch, Body, QNet
+from aquashield.training.population import PopulationConfig, crossover, load_params, mutate, policy_params
 
 
 def test_sequence_mode_equals_stepping_with_resets():

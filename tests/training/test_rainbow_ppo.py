@@ -7,9 +7,9 @@ import pytest
 import torch
 from torch import nn
 
-from training.nets import Arch
-from training.ppo import PPO, PPOConfig, RunningNorm, clipped_surrogate, gae
-from training.rainbow import Rainbow, RainbowConfig, action_gap
+from aquashield.training.nets import Arch
+from aquashield.training.ppo import PPO, PPOConfig, RunningNorm, clipped_surrogate, gae
+from aquashield.training.rainbow import Rainbow, RainbowConfig, action_gap
 
 
 class _FixedQ(nn.Module):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from training.replay import NStep, PrioritizedReplay, SumTree, Transition
+from aquashield.training.replay import NStep, PrioritizedReplay, SumTree, Transition
 
 
 def test_sum_tree_totals_and_prefix_search():

@@ -14,14 +14,14 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from aquashield.evaluate import evaluate_policy
-from shield.index import load_index
-from shield.spec import load_decision_properties
-from training.nets import Arch
-from training.ppo import PPOConfig
-from training.rainbow import RainbowConfig
-from training.ship import ReshieldConfig, ShipConfig, ShipError, reshield, ship, train_command
-from training.train import Algo, TrainConfig, property_file, train
+from aquashield.core.index import load_index
+from aquashield.shield.spec import load_decision_properties
+from aquashield.sim_fmu.evaluate import evaluate_policy
+from aquashield.training.nets import Arch
+from aquashield.training.ppo import PPOConfig
+from aquashield.training.rainbow import RainbowConfig
+from aquashield.training.ship import ReshieldConfig, ShipConfig, ShipError, reshield, ship, train_command
+from aquashield.training.train import Algo, TrainConfig, property_file, train
 
 
 def _run(out: Path, algo: Algo, seed: int, verify: bool = True) -> Path:
@@ -84,18 +84,18 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
 def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tmp_path):
     """The selection is steered to a model in best/ (the real evaluation is tested above); the
     real verifier must then make its index and report."""
-    import aquashield.evaluate
+    import aquashield.sim_fmu.evaluate
 
     candidates, _ = runs
     run = candidates[0]
     target = _models(run)[1]
-    real = aquashield.evaluate.evaluate_policy
+    real = aquashield.sim_fmu.evaluate.evaluate_policy
 
     def steered(policy, scenario="test", episodes=48, seed=0, shield=None):
         out = real(policy, scenario, episodes, seed, shield=shield)
         return {**out, "reached": episodes + 1} if Path(policy) == target else out
 
-    monkeypatch.setattr(aquashield.evaluate, "evaluate_policy", steered)
+    monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
     prov = ship(ShipConfig([run], "discrete", tmp_path, eval_episodes=2, test_episodes=2, verify_timeout_s=1.0,
                            workers=1), log=lambda _m: None)
     assert prov["model"] == str(target) and "aquashield ship" in prov["verified_by"]
@@ -172,7 +172,7 @@ def test_reshield_verifies_the_installed_model_against_the_properties_as_they_ar
     spec = tmp_path / "changed.toml"
     spec.write_text(property_file(False).read_text().replace(
         "0.24, 0.24, 0.24, 0.24, 0.24, 0.00, -1.00]", "0.24, 0.24, 0.24, 0.24, 0.24, 0.00, -0.50]", 1))
-    monkeypatch.setattr("training.train.property_file", lambda discrete: spec)
+    monkeypatch.setattr("aquashield.training.train.property_file", lambda discrete: spec)
     model = (dest / "continuous.onnx").read_bytes()
     prov = reshield(ReshieldConfig("continuous", "pytest: theta0 narrowed", dest, test_episodes=3,
                                    verify_timeout_s=1.0, workers=1), log=lambda _m: None)

@@ -11,14 +11,14 @@ import onnx
 import pytest
 import torch
 
-from runtime.policy import Policy
-from sim_fmu.contract import OBS_HIGH, OBS_LOW
-from training.errors import TrainError
-from training.export import export_policy, policy_metadata
-from training.nets import Arch, QNet
-from training.ppo import PPO, PPOConfig
-from training.teacher import Teacher
-from training.train import Algo, TrainConfig, train
+from aquashield.core.contract import OBS_HIGH, OBS_LOW
+from aquashield.runtime.policy import Policy
+from aquashield.training.errors import TrainError
+from aquashield.training.export import export_policy, policy_metadata
+from aquashield.training.nets import Arch, QNet
+from aquashield.training.ppo import PPO, PPOConfig
+from aquashield.training.teacher import Teacher
+from aquashield.training.train import Algo, TrainConfig, train
 
 from .test_train import _cfg, _rows
 

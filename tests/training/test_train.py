@@ -15,16 +15,16 @@ import numpy as np
 import onnx
 import pytest
 
-from shield.index import load_index
-from shield.network import load_onnx
-from sim_fmu.vector_env import AquaticNavVectorEnv
+from aquashield.core.index import load_index
+from aquashield.shield.network import load_onnx
+from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
+from aquashield.training.errors import TrainError
+from aquashield.training.nets import Arch
+from aquashield.training.population import PopulationConfig
+from aquashield.training.ppo import PPOConfig
+from aquashield.training.rainbow import RainbowConfig
+from aquashield.training.train import Algo, TrainConfig, Trainer, git_commit, resume_settings, train
 from tests.processes import wait_until_serving
-from training.errors import TrainError
-from training.nets import Arch
-from training.population import PopulationConfig
-from training.ppo import PPOConfig
-from training.rainbow import RainbowConfig
-from training.train import Algo, TrainConfig, Trainer, git_commit, resume_settings, train
 
 SMALL_RAINBOW = RainbowConfig(buffer=2000, learning_starts=200, batch=32)
 SMALL_PPO = PPOConfig(rollout=32, minibatch=64, epochs=2)
@@ -44,8 +44,8 @@ def _rows(path: Path) -> list[list[str]]:
 _CHILD = """
 import sys
 from pathlib import Path
-from training.nets import Arch
-from training.train import Algo, TrainConfig, train
+from aquashield.training.nets import Arch
+from aquashield.training.train import Algo, TrainConfig, train
 from tests.training.test_train import _cfg
 train(_cfg(Algo(sys.argv[1]), Path(sys.argv[2]), Arch(sys.argv[3]), episodes=int(sys.argv[4])))
 """

@@ -11,8 +11,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
-from sim_fmu.sitl.link import free_udp_port
-from sim_fmu.sitl.server import Sitl, SitlConfig
+from aquashield.core.mavlink import free_udp_port
+from aquashield.sim_fmu.sitl.server import Sitl, SitlConfig
 
 GCS_SYSID = 255
 

@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from sim_fmu.sitl.json_backend import MAGIC_16, MAGIC_32, JsonBackend, JsonBackendConfig, parse_servo_packet
+from aquashield.sim_fmu.sitl.json_backend import MAGIC_16, MAGIC_32, JsonBackend, JsonBackendConfig, parse_servo_packet
 
 
 def servo_packet(count: int, left: int, right: int, rate: int = 100, magic: int = MAGIC_16) -> bytes:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from sim_fmu.sitl.link import free_udp_port
+from aquashield.core.mavlink import free_udp_port
 
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
 

@@ -10,9 +10,9 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_fmu.scenario import Faults
-from sim_fmu.sitl.params import PARAMS
-from sim_fmu.sitl.vehicle import Mode
+from aquashield.sim_fmu.scenario import Faults
+from aquashield.sim_fmu.sitl.params import PARAMS
+from aquashield.sim_fmu.sitl.vehicle import Mode
 
 from .conftest import Client
 
@@ -295,7 +295,7 @@ def test_tlog_holds_sent_and_received_packets(sitl_factory, tmp_path):
 
 
 def test_bad_configuration_is_refused():
-    from sim_fmu.sitl.server import SitlConfig
+    from aquashield.sim_fmu.sitl.server import SitlConfig
 
     with pytest.raises(ValueError, match="speed"):
         SitlConfig(speed="fast").validate()
@@ -335,8 +335,8 @@ def test_injected_delay_holds_packets_back_in_simulated_time(sitl_factory):
 def test_tcpin_url_serves_a_tcp_client(tmp_path):
     import threading
 
-    from sim_fmu.sitl.link import free_udp_port
-    from sim_fmu.sitl.server import Sitl, SitlConfig
+    from aquashield.core.mavlink import free_udp_port
+    from aquashield.sim_fmu.sitl.server import Sitl, SitlConfig
 
     port = free_udp_port()
     sitl = Sitl(SitlConfig(mavlink=f"tcpin:127.0.0.1:{port}", speed="10", tlog=None, status_every_s=0))

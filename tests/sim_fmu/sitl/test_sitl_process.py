@@ -10,7 +10,7 @@ import time
 import pytest
 
 from aquashield.cli import main
-from sim_fmu.sitl.link import free_udp_port
+from aquashield.core.mavlink import free_udp_port
 from tests.processes import wait_until_serving
 
 
@@ -52,7 +52,7 @@ def test_sigterm_stops_cleanly_with_a_final_status(tmp_path):
 def test_docs_list_every_parameter():
     from pathlib import Path
 
-    from sim_fmu.sitl.params import PARAMS
+    from aquashield.sim_fmu.sitl.params import PARAMS
 
     text = (Path(__file__).resolve().parents[3] / "docs" / "sitl.md").read_text()
     missing = [p.name for p in PARAMS if p.name not in text]

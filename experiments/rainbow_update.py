@@ -1,7 +1,7 @@
 """Prints the cost of one recurrent Rainbow gradient step with the stored state only and
 with windowed replay (``RainbowConfig.history``), measured in one process, one torch thread.
 
-    python bench/rainbow_update.py [--history 10] [--updates 300]
+    python experiments/rainbow_update.py [--history 10] [--updates 300]
 
 The replay is filled with real transitions: eight agents' boats sailing the training
 scenario under random actions. Reported: milliseconds per gradient step for each setting
@@ -17,9 +17,9 @@ import time
 import numpy as np
 import torch
 
-from sim_fmu.vector_env import AquaticNavVectorEnv
-from training.nets import Arch
-from training.rainbow import Rainbow, RainbowConfig
+from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
+from aquashield.training.nets import Arch
+from aquashield.training.rainbow import Rainbow, RainbowConfig
 
 
 def fill(agent: Rainbow, env: AquaticNavVectorEnv, steps: int, seed: int = 0) -> None:

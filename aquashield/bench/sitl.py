@@ -18,7 +18,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
-from sim_fmu.sitl.link import free_udp_port
+from aquashield.core.mavlink import free_udp_port
 
 
 class BenchError(RuntimeError):

@@ -13,14 +13,15 @@ import os
 import time
 from pathlib import Path
 
-from shield.bab import Method, ort_confirmer, verify
-from shield.network import load_onnx
-from shield.spec import load_vnnlib
+from aquashield.shield.bab import Method, ort_confirmer, verify
+from aquashield.shield.network import load_onnx
+from aquashield.shield.spec import load_vnnlib
 
 
 def benchmarks_dir() -> Path:
-    default = Path(__file__).resolve().parents[2] / "shared" / "benchmarks"
-    return Path(os.environ.get("AQUASHIELD_BENCHMARKS", default)) / "verification"
+    """The VNN-COMP suites: ``$AQUASHIELD_BENCHMARKS/verification``, by default
+    ``../shared/benchmarks/verification`` from the working directory (a checkout's root)."""
+    return Path(os.environ.get("AQUASHIELD_BENCHMARKS", "../shared/benchmarks")) / "verification"
 
 
 def run_suite(suite: str, method: Method, timeout_s: float, workers: int, progress: bool = True) -> dict:

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from sim_fmu.fmu import BatchFmu, ResetRequest
-from sim_fmu.geodesy import geodetic_to_ned, ned_to_geodetic
+from aquashield.core.geodesy import geodetic_to_ned, ned_to_geodetic
+from aquashield.sim_fmu.fmu import BatchFmu, ResetRequest
 
 
 def test_round_trip():

@@ -24,17 +24,26 @@ import hashlib
 import json
 import struct
 from dataclasses import dataclass
+from enum import IntEnum
 from operator import le
 from pathlib import Path
 
 import numpy as np
 
-from aquashield.files import write_atomic
-from shield.bab import Label, Result, Tree
-from shield.spec import Spec
+from aquashield.core.files import write_atomic
 
 MAGIC = b"AQSHIELD"
 VERSION = 1
+
+
+class Label(IntEnum):
+    """A node's label in a verifier's bisection tree."""
+
+    HOLDS = 0
+    VIOLATED = 1
+    UNKNOWN = 2
+    SPLIT = 3
+    """An internal node of the tree."""
 
 
 class IndexFileError(ValueError):
@@ -45,7 +54,7 @@ def _pad(b: bytes) -> bytes:
     return b + b"\0" * (-len(b) % 8)
 
 
-def _arrays(tree: Tree) -> tuple[np.ndarray, ...]:
+def _arrays(tree) -> tuple[np.ndarray, ...]:
     n = len(tree.label)
     dim = np.asarray(tree.dim, np.int32)
     left = np.asarray(tree.left, np.int32)
@@ -58,8 +67,12 @@ def _arrays(tree: Tree) -> tuple[np.ndarray, ...]:
     return dim, left, value, label, bad
 
 
-def write_index(path: str | Path, model_sha256: str, results: list[tuple[Spec, Result]]) -> Path:
-    """Writes the trees of verified properties atomically (temporary file, then rename)."""
+def write_index(path: str | Path, model_sha256: str, results: list[tuple]) -> Path:
+    """Writes the trees of verified properties atomically (temporary file, then rename).
+
+    ``results`` pairs each property (:class:`aquashield.shield.spec.Spec`) with its verification
+    result (:class:`aquashield.shield.bab.Result`); the writer reads only their fields, so this
+    module needs none of the verifier's code."""
     path = Path(path)
     trees, blobs = [], []
     for spec, res in results:

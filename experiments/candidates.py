@@ -5,7 +5,7 @@ each run's ``policy.onnx`` and best-k models (``best/*.onnx``), flown unshielded
 `aquashield evaluate` flies them, with the mean and range per group of runs. Groups are
 given as ``LABEL=RUN[,RUN...]``, for example runs trained on two scenarios:
 
-    python bench/candidates.py fixed=runs/per_s0,runs/per_s1 varied=runs/dr_s0,runs/dr_s1 \\
+    python experiments/candidates.py fixed=runs/per_s0,runs/per_s1 varied=runs/dr_s0,runs/dr_s1 \\
         [--scenario test] [--episodes 300]
 
 With ``--ensemble K`` each group is instead one ensemble of the first K candidates of each of
@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.cli import seed_list
-from aquashield.evaluate import evaluate_policy
-from training.ship import candidate_models
+from aquashield.sim_fmu.evaluate import evaluate_policy
+from aquashield.training.ship import candidate_models
 
 
 def _run(args: tuple[str, str, int, int]) -> tuple[tuple[str, int], dict]:
@@ -82,7 +82,7 @@ def main() -> None:
 def _ensembles(a: argparse.Namespace, seeds: tuple[int, ...], listed: str) -> None:
     import onnx
 
-    from training.ensemble import average_models
+    from aquashield.training.ensemble import average_models
 
     with tempfile.TemporaryDirectory() as tmp:
         models, sizes = {}, {}

@@ -1,4 +1,4 @@
-"""``aquashield.evaluate``: the shipped-policy measurement, unshielded and behind the guard."""
+"""``aquashield.sim_fmu.evaluate``: the shipped-policy measurement, unshielded and behind the guard."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from aquashield.cli import main
-from aquashield.evaluate import evaluate_policy
-from runtime.guard import ShieldGuard
+from aquashield.runtime.guard import ShieldGuard
+from aquashield.sim_fmu.evaluate import evaluate_policy
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
 

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_fmu import build
-from sim_fmu.fmu import BatchFmu, ResetRequest
-from sim_fmu.layout import GLOBAL_INTS, Layout
-from sim_fmu.nav import TASK_FIELDS
-from sim_fmu.scenario import Scenario, load_scenario
+from aquashield.sim_fmu import build
+from aquashield.sim_fmu.fmu import BatchFmu, ResetRequest
+from aquashield.sim_fmu.layout import GLOBAL_INTS, Layout
+from aquashield.sim_fmu.nav import TASK_FIELDS
+from aquashield.sim_fmu.scenario import Scenario, load_scenario
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ def python_fast_path(scenario: Scenario, n_boats: int, seconds: float) -> float:
 
 
 def vector_env(scenario: Scenario, n_boats: int, seconds: float) -> float:
-    from sim_fmu.vector_env import AquaticNavVectorEnv
+    from aquashield.sim_fmu.vector_env import AquaticNavVectorEnv
 
     env = AquaticNavVectorEnv(n_boats, scenario)
     try:

@@ -5,7 +5,7 @@ rougher sea and a 0.2 m/s cross current. This flies each policy (unshielded, as
 `aquashield evaluate`) on the two scenarios and on hybrids that change one thing at a time,
 and prints the share of targets reached:
 
-    python bench/test_gap.py [--episodes 300] [--seeds 0,1,2] [--policies policies/discrete.onnx ...]
+    python experiments/scenario_gap.py [--episodes 300] [--seeds 0,1,2] [--policies policies/discrete.onnx ...]
 
 With several seeds each cell sums their episodes (``--episodes`` per seed).
 """
@@ -18,8 +18,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from aquashield.cli import seed_list
-from aquashield.evaluate import evaluate_policy
-from sim_fmu.scenario import Current, Scenario, load_scenario
+from aquashield.sim_fmu.evaluate import evaluate_policy
+from aquashield.sim_fmu.scenario import Current, Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

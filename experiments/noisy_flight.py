@@ -3,12 +3,12 @@
 PPO trains and is scored (the training success rate) with time-correlated Gaussian noise on
 its motor commands: e_t = beta e_(t-1) + sqrt(1 - beta^2) xi_t, each e_t standard normal, fresh
 at every episode start, the command mean + sigma e_t clipped to the motor range
-(``training.ppo``). This flies any continuous ONNX policy that way, unshielded and without the
+(``aquashield.training.ppo``). This flies any continuous ONNX policy that way, unshielded and without the
 leg brake, as PPO's training episodes fly, so that a policy PPO did not train (a distilled
 student) can be scored under PPO's noise. With sigma 0 it flies as ``aquashield evaluate
 --scenario training --no-leg-brake`` does (the same outcomes):
 
-    python bench/noisy_flight.py policies/continuous.onnx --sigma 0 0.47 --episodes 200
+    python experiments/noisy_flight.py policies/continuous.onnx --sigma 0 0.47 --episodes 200
 
 sigma is in units of motor power (PPO's learned log_std of about -1.45 at episode 2000 is
 2 exp(-1.45) = 0.47 over the range [-1, 1]). Each sigma flies the same episodes (one
@@ -23,9 +23,9 @@ from collections import Counter
 import numpy as np
 from tqdm import tqdm
 
-from runtime.policy import Policy, PolicyError
-from sim_fmu.contract import ActionMode
-from sim_fmu.env import AquaticNavEnv
+from aquashield.core.contract import ActionMode
+from aquashield.runtime.policy import Policy, PolicyError
+from aquashield.sim_fmu.env import AquaticNavEnv
 
 
 def fly(policy: Policy, scenario: str, episodes: int, sigma: float, beta: float, seed: int) -> Counter:

@@ -8,7 +8,7 @@ The discrete network (17-64-64-7 ReLU) is fitted to its action choices (logits a
 Q-values); the continuous one (17-64-64-2 ReLU, sigmoid outputs) to its motor powers
 clipped to [0, 1]. Both are written as ONNX and verified with shield/properties/*.toml.
 
-    python bench/paper_properties.py [--timeout 60] [--out bench_output]
+    python experiments/paper_properties.py [--timeout 60] [--out bench_output]
 """
 
 from __future__ import annotations
@@ -22,13 +22,13 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from shield.bab import Method
-from shield.spec import load_decision_properties
-from shield.verify import VerifyConfig, run_verify
-from sim_fmu.baseline import DwaController
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE
-from sim_fmu.env import AquaticNavEnv
-from sim_fmu.scenario import load_scenario
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE
+from aquashield.shield.bab import Method
+from aquashield.shield.spec import load_decision_properties
+from aquashield.shield.verify import VerifyConfig, run_verify
+from aquashield.sim_fmu.baseline import DwaController
+from aquashield.sim_fmu.env import AquaticNavEnv
+from aquashield.sim_fmu.scenario import load_scenario
 
 PROPS = Path(__file__).resolve().parents[1] / "shield" / "properties"
 

@@ -5,19 +5,19 @@ the near side only while that ray (ray 5 to port, ray 9 to starboard) sees an ob
 within 9 m. This prints, for each port turn of the discrete action table, the stretch of
 ray 5 that the hull's bounding circle covers while the boat holds the turn for 15 s in calm
 water on the FMU, entered from full speed ahead and from rest, beside the estimate from the
-steady turn (radius R from ``sim_fmu.baseline.action_kinematics``: the path crosses the ray
+steady turn (radius R from ``aquashield.sim_fmu.baseline.action_kinematics``: the path crosses the ray
 at 2 R sin 25.7 deg, and the circle covers the ray to r / sin 25.7 deg on either side):
 
-    python bench/turn_band.py
+    python experiments/turn_band.py
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from sim_fmu.baseline import CALM_OPEN_WATER, action_kinematics
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, RAY_ANGLES_DEG, Action
-from sim_fmu.fmu import BatchFmu, ResetRequest
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, RAY_ANGLES_DEG, Action
+from aquashield.sim_fmu.baseline import CALM_OPEN_WATER, action_kinematics
+from aquashield.sim_fmu.fmu import BatchFmu, ResetRequest
 
 HULL_BOUND_M = 0.5 * float(np.hypot(2.0, 1.08))
 """The bounding circle of the 2 m x 1.08 m hull (the FMU's collision pre-check)."""

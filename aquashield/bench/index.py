@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from shield.bab import Label, Method, Outcome, Result, Tree
-from shield.index import load_index, write_index
-from shield.spec import Spec, argmax_clauses
+from aquashield.core.index import load_index, write_index
+from aquashield.shield.bab import Label, Method, Outcome, Result, Tree
+from aquashield.shield.spec import Spec, argmax_clauses
 
 
 def synthetic_tree(depth: int = 20, n_inputs: int = 17, seed: int = 0) -> Tree:

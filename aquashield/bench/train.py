@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from aquashield.backend import LOCAL, Backend
-from aquashield.files import atomic_path, write_atomic
-from training.errors import TrainError
+from aquashield.core.backend import LOCAL, Backend
+from aquashield.core.files import atomic_path, write_atomic
+from aquashield.training.errors import TrainError
 
 ALGOS = ("rainbow", "grainbow", "per", "ppo", "gppo", "peppo")
 LABELS = {"rainbow": "Rainbow", "grainbow": "GRainbow", "per": "PER", "ppo": "PPO", "gppo": "GPPO", "peppo": "PEPPO"}
@@ -148,20 +148,28 @@ def _run_all_local(cfg: BenchTrainConfig, todo: list[tuple[str, int]], bar) -> N
 
 
 def train_task(cfg: BenchTrainConfig, algo: str, seed: int) -> str:
-    """One run inside a Ray worker: ``aquashield train`` in this process, its output into the
-    run's log. A retry after the worker died resumes from the run's last checkpoint."""
-    from contextlib import redirect_stderr, redirect_stdout
-
-    from aquashield.cli import main
-
+    """One run inside a Ray worker: ``aquashield train`` as a child process of the worker, its
+    output into the run's log. The child dies with the worker (Linux), and Ray's retry after
+    the worker died resumes from the run's last checkpoint."""
     if (_run_dir(cfg, algo, seed) / "summary.json").exists():
         return "done before"
     argv = train_argv(cfg, algo, seed)
-    with open(_log_path(cfg, algo, seed), "a") as log, redirect_stdout(log), redirect_stderr(log):
-        rc = main(argv)
+    with open(_log_path(cfg, algo, seed), "a") as log:
+        rc = subprocess.run([sys.executable, "-m", "aquashield.cli", *argv], stdout=log, stderr=subprocess.STDOUT,
+                            preexec_fn=_die_with_parent, check=False).returncode
     if rc != 0:
         raise _failed(cfg, algo, seed, f"exit {rc}")
     return "resumed" if "--resume" in argv else "trained"
+
+
+def _die_with_parent() -> None:
+    """In the child, before it runs: on Linux, SIGKILL when the thread that started it dies
+    (``PR_SET_PDEATHSIG``), so that a killed worker leaves no run writing beside its retry."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
 
 
 def _run_all_ray(cfg: BenchTrainConfig, todo: list[tuple[str, int]], bar) -> None:

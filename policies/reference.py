@@ -25,8 +25,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from aquashield.files import write_atomic
-from sim_fmu.contract import DISCRETE_MOTOR_TABLE, N_OBS, N_RAYS, OBS_BEARING, OBS_HIGH, OBS_LOW, RAY_ANGLES_DEG
+from aquashield.core.contract import DISCRETE_MOTOR_TABLE, N_OBS, N_RAYS, OBS_BEARING, OBS_HIGH, OBS_LOW, RAY_ANGLES_DEG
+from aquashield.core.files import write_atomic
 
 TURN = np.array([1.0, 2 / 3, 1 / 3, 0.0, -1 / 3, -2 / 3, -1.0])
 

@@ -1,10 +1,10 @@
-"""aquashield.files: atomic writes leave the old file or the whole new one, and no temporary."""
+"""aquashield.core.files: atomic writes leave the old file or the whole new one, and no temporary."""
 
 from __future__ import annotations
 
 import pytest
 
-from aquashield.files import atomic_path, write_atomic
+from aquashield.core.files import atomic_path, write_atomic
 
 
 def test_write_atomic_replaces_the_file_and_leaves_no_temporary(tmp_path):

@@ -18,15 +18,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from runtime.daemon import rss_mb
-from runtime.reference_policy import write_reference_policy
+from aquashield.policies.reference import write_reference_policy
+from aquashield.runtime.daemon import rss_mb
+from aquashield.shield.spec import PROPERTY_DIR
 
 
 class BenchError(RuntimeError):
     """A part of the benchmark did not start or failed; the message says which."""
 
 
-PROPERTIES = Path(__file__).resolve().parents[1] / "shield" / "properties" / "paper_discrete.toml"
+PROPERTIES = PROPERTY_DIR / "paper_discrete.toml"
 
 
 def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0, policy: Path | None = None) -> dict:
@@ -34,9 +35,9 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0, poli
     instead of the hand-written reference policy, verified here."""
     from pymavlink import mavutil
 
-    from sim_fmu.geodesy import ned_to_geodetic
-    from sim_fmu.scenario import load_scenario
-    from sim_fmu.sitl.link import free_udp_port
+    from aquashield.core.geodesy import ned_to_geodetic
+    from aquashield.core.mavlink import free_udp_port
+    from aquashield.sim_fmu.scenario import load_scenario
 
     sc = load_scenario("evaluation")
     work = Path(tempfile.mkdtemp(prefix="aquashield-bench-runtime-"))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shield.bab import Label, Method, verify
-from shield.index import IndexFileError, load_index, write_index
+from aquashield.core.index import IndexFileError, load_index, write_index
+from aquashield.shield.bab import Label, Method, verify
 from tests.shield.test_bab import splitting_spec
 
 

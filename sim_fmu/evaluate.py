@@ -1,13 +1,13 @@
 """Success rate of an ONNX policy on a scenario, as the shipped policies' provenance records it.
 
-The policy (through the runtime's :class:`~runtime.policy.Policy`, the code that flies it) drives
-:class:`~sim_fmu.env.AquaticNavEnv` for ``episodes`` episodes from ``seed``; an episode ends at
+The policy (through the runtime's :class:`~aquashield.runtime.policy.Policy`, the code that flies it) drives
+:class:`~aquashield.sim_fmu.env.AquaticNavEnv` for ``episodes`` episodes from ``seed``; an episode ends at
 its target, at a collision or at the time limit, and ``reset()`` then starts the next one
 (after a success the boat keeps its pose and speed and gets a new target, the paper's
 protocol; after a failure it starts afresh). The recurrent state is zeroed
 at every new target. A discrete policy's actions map to motor powers through the table in
 its own metadata, as the runtime flies them. A new target far off the bow is preceded by the
-vehicle's leg brake (:class:`~sim_fmu.contract.LegBrake`), as the onboard daemon applies it;
+vehicle's leg brake (:class:`~aquashield.core.contract.LegBrake`), as the onboard daemon applies it;
 its steps take no policy decision.
 """
 
@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim_fmu.contract import LEG_BRAKE, LegBrake
+from aquashield.core.contract import LEG_BRAKE, LegBrake
 
 if TYPE_CHECKING:
-    from sim_fmu.scenario import Scenario
+    from aquashield.sim_fmu.scenario import Scenario
 
 INTERVENTION_WINDOW_STEPS = 30
 """A collision within this many control steps (3 s) of a shield intervention is counted
@@ -36,7 +36,7 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     """Targets reached, collisions and time-outs over ``episodes`` episodes.
 
     With ``shield`` (the policy's index) every decision passes the runtime's
-    :class:`~runtime.guard.ShieldGuard` as the daemon applies it, on the observation the policy
+    :class:`~aquashield.runtime.guard.ShieldGuard` as the daemon applies it, on the observation the policy
     sees (the simulator knows it exactly, so the uncertainty box is that point). Each episode
     is then flown twice from the same snapshot of the simulation (boat, sea, target, sensor
     noise generator): unshielded, and shielded; the mission goes on from where the shielded
@@ -44,18 +44,18 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     episodes whose shielded run collided while the unshielded one did not,
     ``shield_prevented_collisions`` the reverse, and ``unshielded_paired`` the unshielded
     outcomes from the same starts. ``repair`` is the guard's rule for a discrete policy's
-    forbidden action (:data:`runtime.guard.REPAIRS`), ``continuous_repair`` for a continuous
-    policy's forbidden command (:data:`runtime.guard.CONTINUOUS_REPAIRS`). ``leg_brake`` is the
+    forbidden action (:data:`aquashield.runtime.guard.REPAIRS`), ``continuous_repair`` for a continuous
+    policy's forbidden command (:data:`aquashield.runtime.guard.CONTINUOUS_REPAIRS`). ``leg_brake`` is the
     vehicle's brake before a sharp leg (None: none), recorded as ``leg_brake`` (its settings,
     or None); ``brake_steps`` counts its steps.
     ``progress`` shows a progress bar over the episodes."""
     from tqdm import tqdm
 
-    from runtime.guard import ShieldGuard
-    from runtime.policy import Policy
-    from shield.index import load_index
-    from sim_fmu.contract import ActionMode
-    from sim_fmu.env import AquaticNavEnv
+    from aquashield.core.contract import ActionMode
+    from aquashield.core.index import load_index
+    from aquashield.runtime.guard import ShieldGuard
+    from aquashield.runtime.policy import Policy
+    from aquashield.sim_fmu.env import AquaticNavEnv
 
     pol = Policy(policy)
     guard = None

@@ -69,7 +69,7 @@ DISCRETE_MOTOR_TABLE = np.array([
 
 The hull's yaw rate saturates near 20 deg/s (its quadratic yaw damping), so the turns
 differ mostly in speed: the pivot turns sail a 2.8 m radius at 1 m/s, the plain turns
-7 m at 1.9 m/s (steady values in calm water, ``sim_fmu.baseline.action_kinematics``).
+7 m at 1.9 m/s (steady values in calm water, ``aquashield.sim_fmu.baseline.action_kinematics``).
 Braking in the tight turn is what lets a boat at 3 m/s avoid a wall 5 m ahead: with the
 inner motor at -0.6 (this table's first version) the tightest turn was a 5.3 m radius at
 1.6 m/s, and the dynamic-window planner reached 66 % of the training scenario's targets
@@ -161,7 +161,7 @@ class LegBrake:
     sweeps much wider), and after a reached target the next one often lies behind the boat.
     ArduPilot Rover handles the same case with its pivot turn (``WP_PIVOT_ANGLE``, 60 degrees by
     default): a skid-steered vehicle stops at a corner sharper than that angle before it
-    turns. The simulator (:class:`sim_fmu.nav.NavTask`), the evaluation and the onboard daemon
+    turns. The simulator (:class:`aquashield.sim_fmu.nav.NavTask`), the evaluation and the onboard daemon
     all apply this one rule; while it brakes no policy decision is taken, so the shield has
     nothing to check."""
 
@@ -192,6 +192,42 @@ class LegBrake:
 
 LEG_BRAKE = LegBrake()
 """The leg brake the vehicle flies with: the defaults above."""
+
+CONTROL_PERIOD_S = 0.1
+"""One policy decision every 0.1 s (10 Hz): in training, in evaluation and on the boat."""
+
+
+class LegBrakeState:
+    """The leg brake in progress for ``n`` boats, advanced once a control period.
+
+    :meth:`start` is called when a boat gets a new target (the brake is wanted or not, by its
+    bearing); :meth:`braking` says which boats brake in this period (the rule still holds at
+    their forward speed after the periods already braked); :meth:`advance` counts the period.
+    The simulator's task (``n`` boats) and the onboard daemon's control step (one boat) keep
+    their brakes in this one object."""
+
+    def __init__(self, rule: LegBrake, n: int = 1, period_s: float = CONTROL_PERIOD_S):
+        self.rule = rule
+        self.period_s = period_s
+        self.steps = np.full(n, -1, np.int64)
+        """Control periods each boat has braked for its current target; -1: not braking."""
+
+    def start(self, boats, bearing_rad) -> None:
+        """New targets for ``boats`` (an index, indices or a mask) at ``bearing_rad`` off the bow."""
+        self.steps[boats] = np.where(self.rule.wanted(bearing_rad), 0, -1)
+
+    def cancel(self, boats) -> None:
+        self.steps[boats] = -1
+
+    def braking(self, surge_mps: float | np.ndarray) -> np.ndarray:
+        """Per boat, whether this period brakes, at forward speed ``surge_mps``."""
+        return (self.steps >= 0) & self.rule.holds(surge_mps, self.steps * self.period_s)
+
+    def advance(self, brake: np.ndarray) -> None:
+        """Counts a period in which ``brake`` (from :meth:`braking`) said who braked; a brake that
+        was released stays released."""
+        self.steps[brake] += 1
+        self.steps[~brake] = -1
 
 
 PWM_MIN, PWM_TRIM, PWM_MAX = 1100, 1500, 1900

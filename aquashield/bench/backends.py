@@ -14,16 +14,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from aquashield.backend import Backend
-from shield.bab import Method, Result, verify
-from shield.index import write_index
-from shield.network import load_onnx
-from shield.spec import load_spec
-from shield.verify import extend_with_state_invariant
+from aquashield import policies
+from aquashield.core.backend import Backend
+from aquashield.core.index import write_index
+from aquashield.shield.bab import Method, Result, verify
+from aquashield.shield.network import load_onnx
+from aquashield.shield.spec import PROPERTY_DIR, load_spec
+from aquashield.shield.verify import extend_with_state_invariant
 
-ROOT = Path(__file__).resolve().parents[1]
-POLICY = ROOT / "policies" / "discrete.onnx"
-PROPERTIES = Path(__file__).resolve().parent / "properties" / "paper_discrete.toml"
+POLICY = policies.model("discrete")
+PROPERTIES = PROPERTY_DIR / "paper_discrete.toml"
 
 
 def _index_digest(sha: str, spec, res: Result) -> str:
@@ -41,7 +41,7 @@ def run(max_depth: int = 14, rounds: int = 3, workers: int = 2, policy: Path = P
         raise ValueError(f"--property {prop}: {PROPERTIES} has properties 0..{len(specs) - 1}")
     spec, _ = extend_with_state_invariant(net, specs[prop], horizon=600)
     backends = {"local": Backend(), "ray": Backend("ray", address)}
-    from aquashield.distributed import ensure_ray
+    from aquashield.core.backend import ensure_ray
 
     ensure_ray(address)  # Ray starts or is joined once, outside the timed runs
     times: dict[str, list[float]] = {k: [] for k in backends}

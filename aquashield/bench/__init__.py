@@ -1,0 +1,1 @@
+"""The benchmarks behind ``aquashield bench``: each prints its figures (and ``--json``)."""
