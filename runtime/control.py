@@ -21,6 +21,7 @@ In order:
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from enum import Enum
 
@@ -77,6 +78,8 @@ class ControlStep:
         self.policy = policy
         self.guard = guard
         self.brake = None if leg_brake is None else LegBrakeState(leg_brake, 1)
+        self.timing_s = (0.0, 0.0)
+        """Seconds the last :meth:`decide` spent in the policy and in the shield."""
 
     def new_target(self, bearing_rad: float) -> None:
         """A new target at ``bearing_rad`` off the bow: the recurrent state starts afresh and the
@@ -103,14 +106,18 @@ class ControlStep:
     def decide(self, obs: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> Command:
         """The policy's command at ``obs``, through the shield when there is one (no leg brake)."""
         pol = self.policy
+        t0 = time.perf_counter()
         state = pol.state_vector() if self.guard is not None else None
         d = pol.decide(obs)
+        t1 = time.perf_counter()
         action = d.action if pol.discrete else None
         motors = d.motors
         if self.guard is None:
+            self.timing_s = (t1 - t0, 0.0)
             return Command(np.asarray(motors, np.float64), Source.POLICY, action, d)
         box_lo, box_hi = (obs, obs) if lo is None else (lo, hi)
         command, verdict = self.guard.apply(d, obs, box_lo, box_hi, state)
+        self.timing_s = (t1 - t0, time.perf_counter() - t1)
         if pol.discrete:
             action, motors = int(command), pol.motor_table[command]
         else:

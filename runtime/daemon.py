@@ -41,10 +41,19 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.core.config import bounded, build, load, read_table
-from aquashield.core.contract import BRAKE_POWERS, N_RAYS, LegBrake, build_observation, power_to_pwm, target_geometry
+from aquashield.core.contract import (
+    BRAKE_POWERS,
+    N_OBS,
+    N_RAYS,
+    LegBrake,
+    build_observation,
+    power_to_pwm,
+    target_geometry,
+)
 from aquashield.core.files import write_atomic
 from aquashield.core.geodesy import geodetic_to_ned
 from aquashield.core.mavlink import load_signing_key, mavlink, whole_number
+from aquashield.runtime.control import ControlStep
 from aquashield.runtime.estimator import EstimatorConfig, StateEstimator, observation_box
 from aquashield.runtime.guard import ContinuousRepair, Repair, ShieldGuard
 from aquashield.runtime.link import RuntimeLink
@@ -195,6 +204,47 @@ class DecisionLog:
             self._f.close()
 
 
+@dataclass
+class MissionDownload:
+    """A download of the vehicle's mission in progress (the mission protocol, item 0 = home)."""
+
+    count: int = 0
+    """Items the vehicle announced (MISSION_COUNT); 0 until it has."""
+    items: dict = field(default_factory=dict)
+    """MISSION_ITEM_INT messages received, by sequence number."""
+    asked_s: float = -math.inf
+    """When the last request went out (the daemon's clock), for the retry."""
+
+    def missing(self) -> list[int]:
+        return [seq for seq in range(self.count) if seq not in self.items]
+
+
+@dataclass
+class VehicleLink:
+    """What the daemon knows of the vehicle at the other end of the link."""
+
+    t_heartbeat: float = -math.inf
+    """When its last HEARTBEAT arrived (-inf: none yet)."""
+    mode: int | None = None
+    """Its custom mode (ArduPilot Rover's mode number), from the heartbeat."""
+    armed: bool = False
+    paired: bool | None = None
+    """Whether its MAV_GCS_SYSID is this daemon's system id (None: not known yet)."""
+    origin: tuple[float, float] | None = None
+    """(lat_deg, lon_deg) of the local NED frame: the vehicle's home, else the first GPS fix."""
+
+
+@dataclass
+class SensorClock:
+    """When each sensor last gave a valid reading (the daemon's clock; -inf: never)."""
+
+    gps: float = -math.inf
+    compass: float = -math.inf
+    lidar: float = -math.inf
+    arrival_wall_s: float = 0.0
+    """perf_counter() of the latest GPS or lidar packet: where a cycle's latency starts."""
+
+
 class Daemon:
     def __init__(self, mavlink_url: str, policy: str | Path, shield: str | Path | None, cfg: RuntimeConfig,
                  mission: str | Path | None = None, signing_key: str | Path | None = None,
@@ -226,14 +276,11 @@ class Daemon:
         self.mission_file = load_mission(mission) if mission is not None else None
         self.targets: list[tuple[int, float, float]] = []  # (seq, lat, lon)
         self.target_i = 0
-        self._leg: tuple[int, float, float] | None = None  # the target whose leg the brake has judged
-        self._brake_t0: float | None = None  # when the leg brake began, while it holds
-        self.origin: tuple[float, float] | None = None
+        self.control = ControlStep(self.policy, self.guard, self.leg_brake)
+        self._leg: tuple[int, float, float] | None = None  # the target whose leg the control step has judged
+        self.vehicle = VehicleLink(paired=None if cfg.check_pairing else True)
+        self.seen = SensorClock()
         self.lidar: np.ndarray | None = None
-        self.t_gps = self.t_compass = self.t_lidar = self.t_heartbeat = -math.inf
-        self.t_sensor_arrival = 0.0
-        self.vehicle_mode: int | None = None
-        self.vehicle_armed = False
         self.failsafe_reason: str | None = "starting"
         self._healthy_run = 0
         self._hold_requested = False
@@ -242,12 +289,33 @@ class Daemon:
         self._sim_t = 0.0
         self._pending_sync = None
         self._backlog: list = []
-        self._mission_dl: dict | None = None
-        self.paired: bool | None = None if cfg.check_pairing else True
-        self._obs = np.zeros((1, 17), np.float32)
+        self._mission_dl: MissionDownload | None = None
+        self._obs = np.zeros((1, N_OBS), np.float32)
         self._dist, self._bear = np.zeros(1), np.zeros(1)
         if self.mission_file is not None:
             self.targets = [(i, lat, lon) for i, (lat, lon) in enumerate(self.mission_file)]
+        self._handlers = {  # message type -> (handler, whether only the vehicle's autopilot may send it)
+            "TIMESYNC": (self._on_timesync, True),
+            "HEARTBEAT": (self._on_heartbeat, True),
+            "HOME_POSITION": (self._on_home, True),
+            "GPS_RAW_INT": (self._on_gps, True),
+            "SCALED_IMU": (self._on_compass, True),
+            "OBSTACLE_DISTANCE": (self._on_lidar, True),
+            "PARAM_VALUE": (self._on_param_value, True),
+            "COMMAND_LONG": (self._on_command, False),
+            "COMMAND_INT": (self._on_command, False),
+            "SET_POSITION_TARGET_GLOBAL_INT": (self._on_position_target, False),
+            "MISSION_COUNT": (self._on_mission_count, True),
+            "MISSION_ITEM_INT": (self._on_mission_item, True),
+        }
+
+    @property
+    def origin(self) -> tuple[float, float] | None:
+        return self.vehicle.origin
+
+    @property
+    def paired(self) -> bool | None:
+        return self.vehicle.paired
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
@@ -264,76 +332,103 @@ class Daemon:
         return geodetic_to_ned(lat, lon, *self.origin)
 
     def handle(self, m) -> None:
-        kind, t = m.get_type(), self.now()
-        v = self.link.from_vehicle(m)
-        if kind == "TIMESYNC" and v and m.tc1 == 0:
+        """Acts on one message that the link accepted (its source is the vehicle or a ground station)."""
+        entry = self._handlers.get(m.get_type())
+        if entry is None:
+            return
+        handler, vehicle_only = entry
+        if vehicle_only and not self.link.from_vehicle(m):
+            return
+        handler(m, self.now())
+
+    def _on_timesync(self, m, t: float) -> None:
+        if m.tc1 == 0:  # the vehicle's lock-step clock: one cycle per request
             self._pending_sync = m
             self._sim_t = m.ts1 * 1e-9
-        elif kind == "HEARTBEAT" and v:
-            first = self.t_heartbeat == -math.inf
-            self.t_heartbeat = t
-            if first:  # the vehicle is there: ask for the pairing parameter and the mission at once
-                self._on_vehicle_found()
-            self.vehicle_mode = m.custom_mode
-            self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        elif kind == "HOME_POSITION" and v and self.origin is None:
-            self.origin = (m.latitude * 1e-7, m.longitude * 1e-7)
-        elif kind == "GPS_RAW_INT" and v:
-            fix = self.link.gps(m)
-            if fix is not None:
-                if self.origin is None:
-                    self.origin = (fix.lat_deg, fix.lon_deg)
-                self.est.update_gps(t, *self._to_local(fix.lat_deg, fix.lon_deg))
-                self.t_gps = t
-                self.t_sensor_arrival = time.perf_counter()
-        elif kind == "SCALED_IMU" and v:
-            c = self.link.compass(m)
-            if c is not None:
-                self.est.update_compass(t, c.heading_rad)
-                self.t_compass = t
-        elif kind == "OBSTACLE_DISTANCE" and v:
-            scan = self.link.lidar(m)
-            if scan is not None:
-                self.lidar = scan.ranges_m
-                self.t_lidar = t
-                self.t_sensor_arrival = time.perf_counter()
-        elif kind == "PARAM_VALUE" and v and m.param_id == "MAV_GCS_SYSID":
-            gcs_sysid = whole_number(m.param_value, 1, 255)
-            if gcs_sysid is None:
-                self.link.counters.invalid_reading += 1
-                self.paired = False
-                self.log(f"refusing to drive: the vehicle reports MAV_GCS_SYSID = {m.param_value:g}, which is not "
-                         f"a system id (1-255); set MAV_GCS_SYSID={self.cfg.sysid} on the vehicle")
-                return
-            self.paired = gcs_sysid == self.cfg.sysid
-            if not self.paired:
-                self.log(f"refusing to drive: the vehicle's MAV_GCS_SYSID is {m.param_value:g}, this daemon's "
-                         f"system id is {self.cfg.sysid}; set MAV_GCS_SYSID={self.cfg.sysid} on the vehicle "
-                         f"(or start with --sysid {m.param_value:g})")
-        elif kind in ("COMMAND_LONG", "COMMAND_INT") and m.command == mavlink.MAV_CMD_DO_REPOSITION:
-            lat, lon = (m.x * 1e-7, m.y * 1e-7) if kind == "COMMAND_INT" else (m.param5, m.param6)
-            self._live_target(lat, lon)
-        elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
-            self._live_target(m.lat_int * 1e-7, m.lon_int * 1e-7)
-        elif kind == "MISSION_COUNT" and v and self._mission_dl is not None:
-            self._mission_dl.update(count=m.count, items={})
+
+    def _on_heartbeat(self, m, t: float) -> None:
+        v = self.vehicle
+        first = v.t_heartbeat == -math.inf
+        v.t_heartbeat = t
+        if first:  # the vehicle is there: ask for the pairing parameter and the mission at once
+            self._on_vehicle_found()
+        v.mode = m.custom_mode
+        v.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def _on_home(self, m, t: float) -> None:
+        if self.vehicle.origin is None:
+            self.vehicle.origin = (m.latitude * 1e-7, m.longitude * 1e-7)
+
+    def _on_gps(self, m, t: float) -> None:
+        fix = self.link.gps(m)
+        if fix is None:
+            return
+        if self.vehicle.origin is None:
+            self.vehicle.origin = (fix.lat_deg, fix.lon_deg)
+        self.est.update_gps(t, *self._to_local(fix.lat_deg, fix.lon_deg))
+        self.seen.gps = t
+        self.seen.arrival_wall_s = time.perf_counter()
+
+    def _on_compass(self, m, t: float) -> None:
+        c = self.link.compass(m)
+        if c is not None:
+            self.est.update_compass(t, c.heading_rad)
+            self.seen.compass = t
+
+    def _on_lidar(self, m, t: float) -> None:
+        scan = self.link.lidar(m)
+        if scan is not None:
+            self.lidar = scan.ranges_m
+            self.seen.lidar = t
+            self.seen.arrival_wall_s = time.perf_counter()
+
+    def _on_param_value(self, m, t: float) -> None:
+        if m.param_id != "MAV_GCS_SYSID":
+            return
+        gcs_sysid = whole_number(m.param_value, 1, 255)
+        if gcs_sysid is None:
+            self.link.counters.invalid_reading += 1
+            self.vehicle.paired = False
+            self.log(f"refusing to drive: the vehicle reports MAV_GCS_SYSID = {m.param_value:g}, which is not "
+                     f"a system id (1-255); set MAV_GCS_SYSID={self.cfg.sysid} on the vehicle")
+            return
+        self.vehicle.paired = gcs_sysid == self.cfg.sysid
+        if not self.vehicle.paired:
+            self.log(f"refusing to drive: the vehicle's MAV_GCS_SYSID is {gcs_sysid}, this daemon's "
+                     f"system id is {self.cfg.sysid}; set MAV_GCS_SYSID={self.cfg.sysid} on the vehicle "
+                     f"(or start with --sysid {gcs_sysid})")
+
+    def _on_command(self, m, t: float) -> None:
+        if m.command != mavlink.MAV_CMD_DO_REPOSITION:
+            return
+        lat, lon = (m.x * 1e-7, m.y * 1e-7) if m.get_type() == "COMMAND_INT" else (m.param5, m.param6)
+        self._live_target(lat, lon)
+
+    def _on_position_target(self, m, t: float) -> None:
+        self._live_target(m.lat_int * 1e-7, m.lon_int * 1e-7)
+
+    def _on_mission_count(self, m, t: float) -> None:
+        if self._mission_dl is not None:
+            self._mission_dl.count, self._mission_dl.items = m.count, {}
             self._request_next_item()
-        elif kind == "MISSION_ITEM_INT" and v and self._mission_dl is not None:
-            self._mission_dl["items"][m.seq] = m
+
+    def _on_mission_item(self, m, t: float) -> None:
+        if self._mission_dl is not None:
+            self._mission_dl.items[m.seq] = m
             self._request_next_item()
 
     def _on_vehicle_found(self) -> None:
-        if self.cfg.check_pairing and self.paired is None:
+        if self.cfg.check_pairing and self.vehicle.paired is None:
             self._request_pairing()
         if not self.targets and self._mission_dl is None and self.mission_file is None:
-            self._mission_dl = {"count": 0, "items": {}}
+            self._mission_dl = MissionDownload()
             self._request_mission_list()
 
     def _request_pairing(self) -> None:
         self.link.send(self.link.mav.param_request_read_encode(self.cfg.vehicle_sysid, 1, b"MAV_GCS_SYSID", -1))
 
     def _request_mission_list(self) -> None:
-        self._mission_dl["asked"] = self.now()
+        self._mission_dl.asked_s = self.now()
         self.link.send(self.link.mav.mission_request_list_encode(self.cfg.vehicle_sysid, 1, 0))
 
     def _live_target(self, lat: float, lon: float) -> None:
@@ -342,18 +437,17 @@ class Daemon:
             return
         self.targets = [(-1, lat, lon)]
         self.target_i = 0
-        self.policy.reset()
         self.log(f"live target {lat:.7f}, {lon:.7f}")
 
     def _request_next_item(self) -> None:
         dl = self._mission_dl
-        missing = [s for s in range(dl["count"]) if s not in dl["items"]]
+        missing = dl.missing()
         if missing:
             self.link.send(self.link.mav.mission_request_int_encode(self.cfg.vehicle_sysid, 1, missing[0], 0))
-            dl["asked"] = self.now()
+            dl.asked_s = self.now()
             return
         self.link.send(self.link.mav.mission_ack_encode(self.cfg.vehicle_sysid, 1, mavlink.MAV_MISSION_ACCEPTED, 0))
-        items = [dl["items"][s] for s in range(dl["count"])]
+        items = [dl.items[seq] for seq in range(dl.count)]
         self.targets = [(m.seq, m.x * 1e-7, m.y * 1e-7) for m in items[1:]
                         if m.command == mavlink.MAV_CMD_NAV_WAYPOINT]
         self.target_i = 0
@@ -363,13 +457,14 @@ class Daemon:
     # ----------------------------------------------------------------- health
     def _health(self, t: float) -> str | None:
         c = self.cfg
-        if t - self.t_heartbeat > c.heartbeat_timeout_s:
-            return "no vehicle heartbeat yet" if self.t_heartbeat == -math.inf else "vehicle heartbeat lost"
-        if t - self.t_gps > c.gps_max_age_s:
+        hb = self.vehicle.t_heartbeat
+        if t - hb > c.heartbeat_timeout_s:
+            return "no vehicle heartbeat yet" if hb == -math.inf else "vehicle heartbeat lost"
+        if t - self.seen.gps > c.gps_max_age_s:
             return "GPS stale or invalid"
-        if t - self.t_compass > c.compass_max_age_s:
+        if t - self.seen.compass > c.compass_max_age_s:
             return "compass stale or invalid"
-        if t - self.t_lidar > c.lidar_max_age_s:
+        if t - self.seen.lidar > c.lidar_max_age_s:
             return "lidar stale or invalid"
         if not self.est.ready:
             return "state estimate not initialised"
@@ -397,117 +492,121 @@ class Daemon:
         t0 = time.perf_counter()
         t = self.now()
         self.stats.cycles += 1
-        reason = self._health(t)
-        if reason is None and self.paired is False:
-            reason = "not paired (MAV_GCS_SYSID)"
-        if reason is None and self.origin is None:
-            reason = "no position origin"
         record: dict = {"t": round(t, 3)}
+        if not self._healthy(t, record):
+            return self._log(record, np.zeros(2))
+        self.est.predict(t)
+        x = self.est.x
+        t1 = time.perf_counter()
+        target = self._current_target(x, record)
+        if target is None:
+            return self._log(record, np.zeros(2))
+        seq, tn, te = target
+        d, b = target_geometry(np.array([x[0]]), np.array([x[1]]), np.array([x[3]]), np.array([tn]),
+                               np.array([te]), out=(self._dist, self._bear))
+        obs = build_observation(self.lidar[None, :N_RAYS], self.lidar_range, d, b, self.distance_max,
+                                out=self._obs)[0]
+        self._judge_leg(self.targets[self.target_i], float(b[0]), float(x[2]))
+        lo = hi = None
+        if self.guard is not None and not self.control.braking(float(x[2])):
+            lo, hi = observation_box(obs, self.est, (tn, te), self.distance_max, self.cfg.lidar_halfwidth)
+        t2 = time.perf_counter()
+        cmd = self.control(obs, float(x[2]), lo, hi)
+        pos = [round(float(x[0]), 2), round(float(x[1]), 2)]
+        if cmd.braking:
+            self.stats.brake_cycles += 1
+            record.update(state="brake", target=seq, pos=pos, speed=round(float(x[2]), 3), motors=list(BRAKE_POWERS))
+            return self._log(record, cmd.motors)
+        if cmd.replaced:
+            self.stats.interventions += 1
+            self.log(f"shield: {cmd.verdict.reason}")
+        t4 = time.perf_counter()
+        self._send_motors(cmd.motors)
+        t5 = time.perf_counter()
+        arrival = min(self.seen.arrival_wall_s, t0) if self.seen.arrival_wall_s else t0
+        total = (t5 - arrival) * 1e3
+        policy_s, shield_s = self.control.timing_s
+        self.stats.latency_ms.append((total, (t2 - t0) * 1e3, policy_s * 1e3, shield_s * 1e3,
+                                      ((t1 - t0) + (t5 - t4)) * 1e3))
+        self.stats.control_cycles += 1
+        verdict = cmd.verdict
+        record.update(state="control", target=seq, pos=pos, obs=[round(float(v), 4) for v in obs],
+                      action=cmd.action if self.policy.discrete else None,
+                      motors=[round(float(v), 4) for v in cmd.motors],
+                      shield=None if verdict is None else {"in_force": verdict.in_force, "replaced": verdict.replaced},
+                      latency_ms=round(total, 3))
+        self.decisions.write(record)
+        return record
+
+    def _log(self, record: dict, motors: np.ndarray) -> dict:
+        """Sends ``motors`` and writes ``record``: the end of a cycle that took no policy decision."""
+        self._send_motors(motors)
+        self.decisions.write(record)
+        return record
+
+    def _healthy(self, t: float, record: dict) -> bool:
+        """Whether this cycle may drive; otherwise it holds the failsafe (HOLD requested once,
+        motors to zero) or waits out ``resume_after`` healthy cycles, and says so in ``record``."""
+        reason = self._health(t)
+        if reason is None and self.vehicle.paired is False:
+            reason = "not paired (MAV_GCS_SYSID)"
+        if reason is None and self.vehicle.origin is None:
+            reason = "no position origin"
         if reason is not None:
             self._healthy_run = 0
             if reason != self.failsafe_reason:
                 self.log(f"failsafe: {reason}; motors to zero, HOLD requested")
                 self.stats.failsafe_events.append({"t": round(t, 3), "reason": reason})
                 self.failsafe_reason = reason
-            if not self._hold_requested and self.vehicle_mode is not None and self.vehicle_mode != HOLD:
+            if not self._hold_requested and self.vehicle.mode is not None and self.vehicle.mode != HOLD:
                 self._request_mode(HOLD)
                 self._hold_requested = True
-            self._send_motors(np.zeros(2))
             self.stats.failsafe_cycles += 1
             record.update(state="failsafe", reason=reason)
-            self.decisions.write(record)
-            return record
+            return False
         if self.failsafe_reason is not None:
             self._healthy_run += 1
             if self._healthy_run < self.cfg.resume_after:
-                self._send_motors(np.zeros(2))
                 record.update(state="recovering", reason=self.failsafe_reason)
-                self.decisions.write(record)
-                return record
+                return False
             self.log(f"inputs healthy again after '{self.failsafe_reason}'; resuming control")
             self.failsafe_reason = None
             self._hold_requested = False
-            if self.vehicle_mode != MANUAL:
+            if self.vehicle.mode != MANUAL:
                 self._request_mode(MANUAL)
-        self.est.predict(t)
-        x = self.est.x
-        t1 = time.perf_counter()
+        return True
+
+    def _current_target(self, x: np.ndarray, record: dict) -> tuple[int, float, float] | None:
+        """(seq, north, east) of the target to sail to, after counting one reached; None (and the
+        record's state) when the mission is idle or done."""
         if self.target_i >= len(self.targets):
-            self._send_motors(np.zeros(2))
             record.update(state="idle")
-            self.decisions.write(record)
-            return record
+            return None
         seq, lat, lon = self.targets[self.target_i]
         tn, te = self._to_local(lat, lon)
-        if math.hypot(tn - x[0], te - x[1]) <= self.cfg.target_radius_m:
-            self.log(f"target {seq} reached")
-            if seq >= 0:
-                self.link.send(self.link.mav.mission_item_reached_encode(seq))
-            self.stats.targets_reached += 1
-            self.target_i += 1
-            self.policy.reset()
-            if self.target_i >= len(self.targets):
-                self._send_motors(np.zeros(2))
-                record.update(state="done", reached=seq)
-                self.decisions.write(record)
-                return record
-            seq, lat, lon = self.targets[self.target_i]
-            tn, te = self._to_local(lat, lon)
-        d, b = target_geometry(np.array([x[0]]), np.array([x[1]]), np.array([x[3]]), np.array([tn]),
-                               np.array([te]), out=(self._dist, self._bear))
-        obs = build_observation(self.lidar[None, :N_RAYS], self.lidar_range, d, b, self.distance_max,
-                                out=self._obs)[0]
-        if self._brakes(t, (seq, lat, lon), float(b[0]), float(x[2])):
-            self._send_motors(np.asarray(BRAKE_POWERS))
-            self.stats.brake_cycles += 1
-            record.update(state="brake", target=seq, pos=[round(float(x[0]), 2), round(float(x[1]), 2)],
-                          speed=round(float(x[2]), 3), motors=list(BRAKE_POWERS))
-            self.decisions.write(record)
-            return record
-        t2 = time.perf_counter()
-        state = self.policy.state_vector() if self.guard is not None else None
-        dec = self.policy.decide(obs)
-        t3 = time.perf_counter()
-        action, motors, verdict = dec.action, dec.motors, None
-        if self.guard is not None:
-            lo, hi = observation_box(obs, self.est, (tn, te), self.distance_max, self.cfg.lidar_halfwidth)
-            command, verdict = self.guard.apply(dec, obs, lo, hi, state)
-            if self.policy.discrete:
-                action, motors = command, self.policy.motor_table[command]
-            else:
-                motors = command
-            if verdict.replaced:
-                self.stats.interventions += 1
-                self.log(f"shield: {verdict.reason}")
-        t4 = time.perf_counter()
-        self._send_motors(motors)
-        t5 = time.perf_counter()
-        arrival = min(self.t_sensor_arrival, t0) if self.t_sensor_arrival else t0
-        total = (t5 - arrival) * 1e3
-        self.stats.latency_ms.append((total, (t2 - t0) * 1e3, (t3 - t2) * 1e3, (t4 - t3) * 1e3,
-                                      ((t1 - t0) + (t5 - t4)) * 1e3))
-        self.stats.control_cycles += 1
-        record.update(state="control", target=seq, pos=[round(float(x[0]), 2), round(float(x[1]), 2)],
-                      obs=[round(float(v), 4) for v in obs],
-                      action=action, motors=[round(float(v), 4) for v in motors],
-                      shield=None if verdict is None else {"in_force": verdict.in_force, "replaced": verdict.replaced},
-                      latency_ms=round(total, 3))
-        self.decisions.write(record)
-        return record
+        if math.hypot(tn - x[0], te - x[1]) > self.cfg.target_radius_m:
+            return seq, tn, te
+        self.log(f"target {seq} reached")
+        if seq >= 0:
+            self.link.send(self.link.mav.mission_item_reached_encode(seq))
+        self.stats.targets_reached += 1
+        self.target_i += 1
+        if self.target_i >= len(self.targets):
+            record.update(state="done", reached=seq)
+            return None
+        seq, lat, lon = self.targets[self.target_i]
+        return (seq, *self._to_local(lat, lon))
 
-    def _brakes(self, t: float, target: tuple[int, float, float], bearing_rad: float, speed_mps: float) -> bool:
-        """Whether this cycle brakes for the leg to ``target``: judged once per new target."""
-        if target != self._leg:
-            self._leg = target
-            self._brake_t0 = None
-            if self.leg_brake.wanted(bearing_rad) and speed_mps > self.leg_brake.stop_speed_mps:
-                self._brake_t0 = t
-                self.stats.leg_brakes += 1
-                self.log(f"leg brake for target {target[0]}: {math.degrees(bearing_rad):+.0f} deg off the bow "
-                         f"at {speed_mps:.1f} m/s")
-        if self._brake_t0 is not None and not self.leg_brake.holds(speed_mps, t - self._brake_t0):
-            self._brake_t0 = None
-        return self._brake_t0 is not None
+    def _judge_leg(self, target: tuple[int, float, float], bearing_rad: float, speed_mps: float) -> None:
+        """A new target (judged once): the control step resets the policy's state and judges the leg brake."""
+        if target == self._leg:
+            return
+        self._leg = target
+        self.control.new_target(bearing_rad)
+        if self.control.braking(speed_mps):
+            self.stats.leg_brakes += 1
+            self.log(f"leg brake for target {target[0]}: {math.degrees(bearing_rad):+.0f} deg off the bow "
+                     f"at {speed_mps:.1f} m/s")
 
     # ------------------------------------------------------------------- loop
     def _housekeeping(self, now: float, state: dict) -> None:
@@ -519,10 +618,10 @@ class Daemon:
             self.link.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                           mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                           mavlink.MAV_STATE_ACTIVE))
-            if self.cfg.check_pairing and self.paired is None:
+            if self.cfg.check_pairing and self.vehicle.paired is None:
                 self._request_pairing()
-            if self._mission_dl is not None and now - self._mission_dl["asked"] > 2.0:
-                if self._mission_dl["count"]:
+            if self._mission_dl is not None and now - self._mission_dl.asked_s > 2.0:
+                if self._mission_dl.count:
                     self._request_next_item()
                 else:
                     self._request_mission_list()

@@ -9,8 +9,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from aquashield.core.contract import N_OBS, OBS_HIGH, OBS_LOW, ActionMode, LegBrake
-from aquashield.sim_fmu.nav import CONTROL_PERIOD_S, NavTask
+from aquashield.core.contract import CONTROL_PERIOD_S, N_OBS, OBS_HIGH, OBS_LOW, ActionMode, LegBrake
+from aquashield.sim_fmu.nav import NavTask
 from aquashield.sim_fmu.scenario import Scenario, load_scenario
 
 

@@ -53,6 +53,7 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
 
     from aquashield.core.contract import ActionMode
     from aquashield.core.index import load_index
+    from aquashield.runtime.control import ControlStep
     from aquashield.runtime.guard import ShieldGuard
     from aquashield.runtime.policy import Policy
     from aquashield.sim_fmu.env import AquaticNavEnv
@@ -64,6 +65,7 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
                             motor_table=pol.motor_table, repair=repair, continuous_repair=continuous_repair)
     env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
                         motor_table=pol.motor_table, leg_brake=leg_brake)
+    free, shielded = ControlStep(pol), ControlStep(pol, guard)  # the env flies the leg brake
     out: Counter = Counter()
     paired: Counter = Counter()
     try:
@@ -72,14 +74,14 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
         for _ in tqdm(range(episodes), desc=label, unit="episode", disable=not progress):
             if guard is not None:
                 snap = env.task.get_state()
-                free, _ = _episode(env, pol, None, obs, info["braking"], Counter())
-                paired[free] += 1
+                alone, _ = _episode(env, free, obs, info["braking"], Counter())
+                paired[alone] += 1
                 env.task.set_state(snap)
-            outcome, since = _episode(env, pol, guard, obs, info["braking"], out)
+            outcome, since = _episode(env, shielded, obs, info["braking"], out)
             out[outcome] += 1
             if guard is not None:
-                out["shield_caused_collisions"] += outcome == "collisions" != free
-                out["shield_prevented_collisions"] += free == "collisions" != outcome
+                out["shield_caused_collisions"] += outcome == "collisions" != alone
+                out["shield_prevented_collisions"] += alone == "collisions" != outcome
                 if outcome == "collisions" and since is not None and since < INTERVENTION_WINDOW_STEPS:
                     out["collisions_after_intervention"] += 1
             obs, info = env.reset()  # after a success the boat keeps its pose and gets the next target
@@ -98,19 +100,21 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     return result
 
 
-def _episode(env, pol, guard, obs: np.ndarray, braking: bool, out: Counter) -> tuple[str, int | None]:
-    """Flies one episode from ``obs``, counting its control steps in ``out["steps"]`` and those
-    of them the leg brake took in ``out["brake_steps"]`` (the guard counts its checks and
-    interventions): (outcome, control steps from the last intervention to the end, or None)."""
-    pol.reset()  # the recurrent state starts afresh at every target
+def _episode(env, step, obs: np.ndarray, braking: bool, out: Counter) -> tuple[str, int | None]:
+    """Flies one episode from ``obs`` with the control step ``step``, counting its control steps in
+    ``out["steps"]`` and those of them the leg brake took in ``out["brake_steps"]`` (the guard counts
+    its checks and interventions): (outcome, control steps from the last intervention to the end,
+    or None)."""
+    step.policy.reset()  # the recurrent state starts afresh at every target
     since = None
-    idle = 0 if pol.discrete else np.zeros(2, np.float32)  # the env ignores a braking step's action
+    idle = 0 if step.policy.discrete else np.zeros(2, np.float32)  # the env ignores a braking step's action
     while True:
         if braking:
             action, replaced = idle, False
             out["brake_steps"] += 1
         else:
-            action, replaced = _decide(pol, guard, obs)
+            command = step.decide(obs)  # the exact observation: its uncertainty box is the point
+            action, replaced = command.policy_command(), command.replaced
         since = 0 if replaced else (None if since is None else since + 1)
         obs, _r, term, trunc, info = env.step(action)
         braking = info["braking"]
@@ -118,14 +122,3 @@ def _episode(env, pol, guard, obs: np.ndarray, braking: bool, out: Counter) -> t
         if term or trunc:
             outcome = "reached" if info.get("is_success") else "collisions" if term else "timeouts"
             return outcome, since
-
-
-def _decide(pol, guard, obs: np.ndarray) -> tuple:
-    """(command, whether the guard replaced it) for ``obs``: the policy's, through the guard
-    when there is one."""
-    state = pol.state_vector() if guard is not None else None
-    d = pol.decide(obs)
-    if guard is None:
-        return (d.action if pol.discrete else d.motors.astype(np.float32)), False
-    command, verdict = guard.apply(d, obs, obs, obs, state)  # the exact observation: a point box
-    return (command if pol.discrete else np.asarray(command, np.float32)), verdict.replaced

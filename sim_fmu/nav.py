@@ -15,11 +15,14 @@ import numpy as np
 
 from aquashield.core.contract import (
     BRAKE_POWERS,
+    CONTROL_PERIOD_S,
     DISCRETE_MOTOR_TABLE,
+    LEG_BRAKE,
     N_OBS,
     N_RAYS,
     ActionMode,
     LegBrake,
+    LegBrakeState,
     build_observation,
     check_motor_table,
     motor_powers,
@@ -28,8 +31,6 @@ from aquashield.core.contract import (
 from aquashield.sim_fmu.fmu import LIDAR_FIELDS, BatchFmu, ResetRequest
 from aquashield.sim_fmu.scenario import Scenario, StartMode, TargetMode
 
-CONTROL_PERIOD_S = 0.1
-"""10 Hz decision rate, as in the paper."""
 TASK_FIELDS = (*LIDAR_FIELDS, "north", "east", "heading", "surgeSpeed", "clearance")
 
 
@@ -88,8 +89,8 @@ class NavTask:
         self._start_index = np.zeros(n_boats, np.int64)
         self._target_index = np.zeros(n_boats, np.int64)
         self.last_success = np.zeros(n_boats, bool)
-        self.brake_steps = np.full(n_boats, -1, np.int64)
-        """Steps each boat has braked for its current target; -1 = not braking."""
+        self.brakes = LegBrakeState(leg_brake or LEG_BRAKE, n_boats, CONTROL_PERIOD_S)
+        """The leg brake of each boat (used only with ``leg_brake``)."""
         self.layouts = np.full((n_boats, 2), -1, np.int64)
         """Each boat's (circleMask, boxMask) since its last reset (all -1 on a fixed layout)."""
         self._rasters: dict[tuple[int, int], np.ndarray] = {}
@@ -102,6 +103,11 @@ class NavTask:
 
     def close(self) -> None:
         self.fmu.close()
+
+    @property
+    def brake_steps(self) -> np.ndarray:
+        """Control steps each boat has braked for its current target; -1 = not braking."""
+        return self.brakes.steps
 
     # ------------------------------------------------------------- checkpoints
     _STATE_ARRAYS = ("targets", "_dist", "_bear", "_reward", "_collided", "_reached", "_terminated", "_truncated",
@@ -196,11 +202,10 @@ class NavTask:
                                              int(self.layouts[k, 0]), int(self.layouts[k, 1])))
                 pos = (n, e)
             self._new_target(k, rng, pos)
-            self.brake_steps[k] = -1
+            self.brakes.cancel(k)
             if kept and self.leg_brake is not None:  # a boat set afresh starts at rest
                 _, b = target_geometry(self._north[k], self._east[k], self._heading[k], *self.targets[k])
-                if self.leg_brake.wanted(float(b)):
-                    self.brake_steps[k] = 0
+                self.brakes.start(k, float(b))
             self.episode_steps[k] = 0
             self.last_success[k] = False
         self.fmu.request_resets(requests)
@@ -210,7 +215,7 @@ class NavTask:
         """Per boat, whether the next :meth:`step` brakes instead of taking its action."""
         if self.leg_brake is None:
             return np.zeros(self.n, bool)
-        return (self.brake_steps >= 0) & self.leg_brake.holds(self._surge, self.brake_steps * CONTROL_PERIOD_S)
+        return self.brakes.braking(self._surge)
 
     def settle(self) -> None:
         """Applies pending FMU resets with one step in which no boat moves."""
@@ -235,11 +240,10 @@ class NavTask:
         are the task's buffers, overwritten by the next step.
         """
         powers = motor_powers(action, self.action_mode, self.motor_table)
-        if self.leg_brake is not None and (self.brake_steps >= 0).any():
+        if self.leg_brake is not None and (self.brakes.steps >= 0).any():
             brake = self.braking()
             powers[brake] = BRAKE_POWERS
-            self.brake_steps[brake] += 1
-            self.brake_steps[~brake] = -1
+            self.brakes.advance(brake)
         if resetting is None:
             self.fmu.inputs[:] = powers
         else:

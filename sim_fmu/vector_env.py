@@ -23,9 +23,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from aquashield.core.contract import ActionMode, LegBrake
+from aquashield.core.contract import CONTROL_PERIOD_S, ActionMode, LegBrake
 from aquashield.sim_fmu.env import action_space, observation_space
-from aquashield.sim_fmu.nav import CONTROL_PERIOD_S, NavTask
+from aquashield.sim_fmu.nav import NavTask
 from aquashield.sim_fmu.scenario import Scenario, load_scenario
 
 

@@ -489,8 +489,8 @@ def verify_policy(model: Path, discrete: bool, scenario: str, timeout_s: float, 
     """Verifies a trained policy on the shipped properties of its action family (the LSTM
     state bounded over the scenario's episode length) and writes its shield index and
     report; returns one summary row per property."""
+    from aquashield.core.contract import CONTROL_PERIOD_S
     from aquashield.shield.verify import VerifyConfig, run_verify
-    from aquashield.sim_fmu.nav import CONTROL_PERIOD_S
 
     spec = property_file(discrete)
     horizon = round(load_scenario(scenario).episode.time_limit_s / CONTROL_PERIOD_S)

@@ -19,10 +19,9 @@ from enum import IntEnum
 
 import numpy as np
 
-from aquashield.core.contract import power_to_pwm, pwm_to_power, wrap_pi
+from aquashield.core.contract import CONTROL_PERIOD_S, power_to_pwm, pwm_to_power, wrap_pi
 from aquashield.core.geodesy import geodetic_to_ned, ned_to_geodetic
 from aquashield.sim_fmu.fmu import ALL_OUTPUTS, BatchFmu, ResetRequest
-from aquashield.sim_fmu.nav import CONTROL_PERIOD_S
 from aquashield.sim_fmu.scenario import Faults, Scenario
 from aquashield.sim_fmu.sitl.params import ParamStore
 

@@ -20,7 +20,7 @@ CONT = Path(__file__).resolve().parents[2] / "shield" / "properties" / "paper_co
 
 def _tree(name, clauses, forbidden=(), n_outputs=2, bad=True):
     # A one-leaf tree over the whole domain, labelled violated or holds.
-    from aquashield.shield.bab import Label
+    from aquashield.core.index import Label
 
     label = int(Label.VIOLATED if bad else Label.HOLDS)
     types = {"i": np.int32, "d": np.float64, "B": np.uint8}
@@ -41,7 +41,7 @@ def _discrete_guard(forbidden, repair):
 
 
 def test_discrete_guard_best_q_takes_the_best_allowed_action():
-    from aquashield.shield.bab import Label
+    from aquashield.core.index import Label
 
     g, trees = _discrete_guard((4, 5, 6), "best-q")
     assert Label(trees[0].label[0]) is Label.VIOLATED
@@ -242,7 +242,8 @@ def test_config_and_mission_errors_name_the_problem(tmp_path):
     c = tmp_path / "c.toml"
     for text, message in [("sysid = 245\nbogus = 1\n", "unknown key"),
                           ("gps_max_age_s = -1\n", "gps_max_age_s"),
-                          ('shield_repair = "closest"\n', "shield_repair = 'closest' is not one of 'nearest', 'best-q'"),
+                          ('shield_repair = "closest"\n',
+                           "shield_repair = 'closest' is not one of 'nearest', 'best-q'"),
                           ('shield_repair_continuous = "closest"\n',
                            "shield_repair_continuous = 'closest' is not one of 'ahead', 'nearest'"),
                           ("leg_brake_angle_deg = 200\n", r"leg_brake_angle_deg = 200.0 must be >= 0 and <= 180"),
