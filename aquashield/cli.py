@@ -274,8 +274,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from aquashield.demo import DemoConfig, run_demo
 
-    s = run_demo(DemoConfig(policy=args.policy, scenario=args.scenario, shield=not args.no_shield, out=Path(args.out),
-                            seed=args.seed, max_minutes=args.max_minutes, targets=args.targets))
+    s = run_demo(DemoConfig.load(args.config, policy=args.policy, scenario=args.scenario,
+                                 shield=False if args.no_shield else None, out=args.out, seed=args.seed,
+                                 max_minutes=args.max_minutes, targets=args.targets))
     print(s.text())
     print(f"report: {s.out}/report.md, trajectory: {s.out}/trajectory.png")
     return 0
@@ -638,14 +639,16 @@ def _add_demo(sub) -> None:
                        description="Starts the SITL and the onboard daemon as processes on loopback, uploads the "
                        "scenario's targets with the mission protocol, sails them behind the shield and writes a "
                        "summary, a trajectory plot, the logs and a report.")
-    d.add_argument("--policy", default="discrete", help="discrete or continuous (the shipped trained policies), "
-                   "reference (hand-written), or an ONNX path (its index: the same name with .shield)")
-    d.add_argument("--scenario", default="test", help="scenario with fixed targets (default: test, unseen in training)")
+    d.add_argument("--config", default=None, help="TOML/JSON with DemoConfig keys; the flags below override it")
+    d.add_argument("--policy", default=None, help="discrete or continuous (the shipped trained policies), "
+                   "reference (hand-written), or an ONNX path (its index: the same name with .shield); "
+                   "default: discrete")
+    d.add_argument("--scenario", default=None, help="scenario (default: test, unseen in training)")
     d.add_argument("--no-shield", action="store_true", help="the same mission without the shield, to compare")
-    d.add_argument("--out", default="demo_output", help="output folder (default: demo_output)")
-    d.add_argument("--seed", type=int, default=0, help="seed of the sea and sensors (default: 0)")
-    d.add_argument("--max-minutes", type=float, default=15.0, help="simulated minutes before giving up")
-    d.add_argument("--targets", type=_positive_int, default=10,
+    d.add_argument("--out", default=None, help="output folder (default: demo_output)")
+    d.add_argument("--seed", type=_non_negative_int, default=None, help="seed of the sea and sensors (default: 0)")
+    d.add_argument("--max-minutes", type=float, default=None, help="simulated minutes before giving up (default: 15)")
+    d.add_argument("--targets", type=_positive_int, default=None,
                    help="mission length when the scenario draws random targets (default: 10)")
     d.set_defaults(func=_cmd_demo)
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from aquashield import policies
+from aquashield.core.config import bounded, build, read_table
 from aquashield.core.contract import LEG_BRAKE
 from aquashield.core.files import write_atomic
 from aquashield.shield.spec import PROPERTY_DIR
@@ -42,16 +43,29 @@ class DemoError(RuntimeError):
 
 @dataclass(frozen=True)
 class DemoConfig:
+    """The demo's settings: ``aquashield demo`` flags, or the keys of ``--config FILE`` (TOML/JSON)."""
+
     policy: str = "discrete"
     """``discrete`` / ``continuous`` (the shipped policies), ``reference`` (hand-written) or an ONNX path."""
     scenario: str = "test"
+    """Scenario name or TOML path; its targets, or ``targets`` drawn at random when it has none fixed."""
     shield: bool = True
+    """Fly behind the policy's shield index (False: the same mission unshielded, to compare)."""
     out: Path = Path("demo_output")
-    seed: int = 0
-    max_minutes: float = 15.0
-    targets: int = 10
-    """Mission length when the scenario draws its targets at random (as the test scenario does)."""
+    """Output folder: summary, trajectory plot, logs, report."""
+    seed: int = bounded(0, ge=0)
+    """Seed of the sea, the sensors and a random mission."""
+    max_minutes: float = bounded(15.0, gt=0.0, le=24 * 60.0)
     """Simulated minutes before the mission is abandoned."""
+    targets: int = bounded(10, ge=1, le=1000)
+    """Mission length when the scenario draws its targets at random (as the test scenario does)."""
+
+    @staticmethod
+    def load(path: str | Path | None, **overrides) -> DemoConfig:
+        """The settings of the file ``path`` (None: the defaults) with ``overrides`` (None: keep)."""
+        data = read_table(path, "demo config") if path is not None else {}
+        data.update({k: (str(v) if isinstance(v, Path) else v) for k, v in overrides.items() if v is not None})
+        return build(DemoConfig, data, str(path) if path is not None else "")
 
 
 @dataclass(frozen=True)

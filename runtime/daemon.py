@@ -251,6 +251,7 @@ class Daemon:
                  log_dir: str | Path | None = None, lockstep: bool = False):
         from aquashield.core.index import load_index
 
+        self.mission_file = load_mission(mission) if mission is not None else None  # refused before any I/O
         self.cfg = cfg
         self.leg_brake = cfg.leg_brake()
         self.policy = Policy(policy)
@@ -273,7 +274,6 @@ class Daemon:
         self.lockstep = lockstep
         self.est = StateEstimator(cfg.estimator)
         self.stats = Stats()
-        self.mission_file = load_mission(mission) if mission is not None else None
         self.targets: list[tuple[int, float, float]] = []  # (seq, lat, lon)
         self.target_i = 0
         self.control = ControlStep(self.policy, self.guard, self.leg_brake)

@@ -48,7 +48,8 @@ def test_demo_refuses_a_missing_policy(tmp_path, capsys):
 def test_demo_runs_are_reproducible(tmp_path):
     from aquashield.demo import DemoConfig, run_demo
 
-    runs = [run_demo(DemoConfig("reference", str(HARBOUR), False, tmp_path / f"run{i}", seed=3)) for i in range(2)]
+    runs = [run_demo(DemoConfig(policy="reference", scenario=str(HARBOUR), shield=False, out=tmp_path / f"run{i}",
+                                seed=3)) for i in range(2)]
     keys = ("targets_reached", "collisions", "shield_interventions", "failsafe_cycles", "simulated_s")
     assert [getattr(runs[0], k) for k in keys] == [getattr(runs[1], k) for k in keys]
     a, b = ([json.loads(x) for x in (tmp_path / f"run{i}" / "runtime" / "decisions.jsonl").read_text().splitlines()]
