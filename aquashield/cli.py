@@ -736,13 +736,25 @@ def _collision_margin(text: str) -> float:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-_OUR_PACKAGES = ("aquashield", "sim_fmu", "shield", "training", "runtime")
+_OUR_PACKAGES = ("aquashield",)
+
+
+_EXTRAS = {"fmpy": "sim", "gymnasium": "sim", "matplotlib": "sim", "tqdm": "sim", "onnx": "sim", "torch": "train",
+           "scipy": "verify", "threadpoolctl": "verify", "ray": "distributed"}
+"""The install extra that brings each optional dependency (pyproject.toml)."""
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except ModuleNotFoundError as e:
+        extra = _EXTRAS.get((e.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"error: aquashield {args.command} needs {e.name}, which the base install (the onboard runtime) "
+              f"leaves out; install it with pip install 'aquashield[{extra}]'", file=sys.stderr)
+        return 2
     except (ValueError, RuntimeError, FileNotFoundError) as e:
         # Our error types (ScenarioError, FmuError, SpecError, PolicyError, TrainError, ...) all derive from
         # ValueError or RuntimeError and name the value and the fix; a RuntimeError from elsewhere is a bug.
