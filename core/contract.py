@@ -186,7 +186,10 @@ class LegBrake:
         return np.abs(bearing_rad) > math.radians(self.angle_deg)
 
     def holds(self, surge_mps: float | np.ndarray, elapsed_s: float | np.ndarray) -> bool | np.ndarray:
-        """Whether a brake applied for ``elapsed_s`` so far still holds at forward speed ``surge_mps``."""
+        """Whether a brake applied for ``elapsed_s`` so far still holds at forward speed ``surge_mps``
+        (floats: a bool, without numpy's overhead; arrays: per element)."""
+        if isinstance(surge_mps, float) and isinstance(elapsed_s, float):
+            return surge_mps > self.stop_speed_mps and elapsed_s < self.max_s
         return (np.asarray(surge_mps) > self.stop_speed_mps) & (np.asarray(elapsed_s) < self.max_s)
 
 
@@ -228,6 +231,15 @@ class LegBrakeState:
         was released stays released."""
         self.steps[brake] += 1
         self.steps[~brake] = -1
+
+    def braking_one(self, boat: int, surge_mps: float) -> bool:
+        """:meth:`braking` for one boat, in Python floats (a control cycle's fast path)."""
+        steps = int(self.steps[boat])
+        return steps >= 0 and bool(self.rule.holds(float(surge_mps), steps * self.period_s))
+
+    def advance_one(self, boat: int, brake: bool) -> None:
+        """:meth:`advance` for one boat."""
+        self.steps[boat] = self.steps[boat] + 1 if brake else -1
 
 
 PWM_MIN, PWM_TRIM, PWM_MAX = 1100, 1500, 1900

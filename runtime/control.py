@@ -31,6 +31,9 @@ from aquashield.core.contract import BRAKE_POWERS, LegBrake, LegBrakeState
 from aquashield.runtime.guard import ShieldGuard, Verdict
 from aquashield.runtime.policy import Decision, Policy
 
+_BRAKE = np.asarray(BRAKE_POWERS, np.float64)
+_BRAKE.flags.writeable = False
+
 
 class Source(Enum):
     """Which part of the step chose the command."""
@@ -90,17 +93,17 @@ class ControlStep:
 
     def braking(self, surge_mps: float) -> bool:
         """Whether this period brakes at forward speed ``surge_mps`` (for a new target far off the bow)."""
-        return self.brake is not None and bool(self.brake.braking(surge_mps)[0])
+        return self.brake is not None and self.brake.braking_one(0, surge_mps)
 
     def __call__(self, obs: np.ndarray, surge_mps: float, lo: np.ndarray | None = None,
                  hi: np.ndarray | None = None) -> Command:
         """The command for this period at observation ``obs`` (float32, the contract's), whose
         uncertainty box is [``lo``, ``hi``] (None: the point ``obs``), at forward speed ``surge_mps``."""
         if self.brake is not None:
-            brake = self.brake.braking(surge_mps)
-            self.brake.advance(brake)
-            if brake[0]:
-                return Command(np.asarray(BRAKE_POWERS, np.float64), Source.BRAKE)
+            brake = self.brake.braking_one(0, surge_mps)
+            self.brake.advance_one(0, brake)
+            if brake:
+                return Command(_BRAKE, Source.BRAKE)
         return self.decide(obs, lo, hi)
 
     def decide(self, obs: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> Command:

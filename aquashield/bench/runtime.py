@@ -103,7 +103,51 @@ def run_runtime_bench(cycles: int = 10_000, verify_timeout_s: float = 20.0, poli
             "rss_mb": s["rss_mb"], "peak_rss_mb": peak, "torch_imported": s["torch_imported"],
             "deadline_misses": s["deadline_misses"],
             "interventions": s["interventions"], "targets_reached": s["targets_reached"],
-            "failsafe_cycles": s["failsafe_cycles"]}
+            "failsafe_cycles": s["failsafe_cycles"], "import_mb": import_costs()}
+
+
+_IMPORT_STEPS = (
+    ("the Python interpreter", ""),
+    ("numpy", "import numpy"),
+    ("onnxruntime", "import onnxruntime"),
+    ("pymavlink (ardupilotmega dialect, mavutil)",
+     "import os; os.environ.setdefault('MAVLINK20', '1'); "
+     "from pymavlink.dialects.v20 import ardupilotmega; from pymavlink import mavutil"),
+    ("the daemon's own modules (aquashield.core, aquashield.runtime)", "import aquashield.runtime.daemon"),
+)
+_FILTERPY = "import filterpy.kalman"
+
+
+def import_costs() -> dict[str, float]:
+    """Resident memory (MB) each of the daemon's imports adds, in the order the daemon takes them,
+    measured in a fresh interpreter; and what ``filterpy.kalman`` would add on top (None where
+    filterpy is not installed)."""
+    code = "\n".join([
+        "import json, sys",
+        "def rss():",
+        "    for line in open('/proc/self/status'):",
+        "        if line.startswith('VmRSS:'):",
+        "            return int(line.split()[1]) / 1024",
+        "out = []",
+        *[f"{stmt}\nout.append(rss())" if stmt else "out.append(rss())" for _, stmt in _IMPORT_STEPS],
+        "try:",
+        f"    {_FILTERPY}",
+        "    out.append(rss())",
+        "except ImportError:",
+        "    out.append(None)",
+        "print(json.dumps(out))",
+    ])
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    if r.returncode != 0:
+        raise BenchError(f"the import measurement failed: {r.stderr[-2000:]}")
+    values = json.loads(r.stdout)
+    costs, prev = {}, 0.0
+    for (name, _), v in zip(_IMPORT_STEPS, values, strict=False):
+        costs[name] = v - prev
+        prev = v
+    costs["total after imports"] = prev
+    costs["filterpy.kalman, not imported (for comparison)"] = None if values[-1] is None else values[-1] - prev
+    return costs
 
 
 def table(r: dict) -> str:
@@ -117,4 +161,8 @@ def table(r: dict) -> str:
                  f"torch imported: {r['torch_imported']}")
     lines.append(f"  deadline misses {r['deadline_misses']}; shield interventions {r['interventions']}; "
                  f"targets reached {r['targets_reached']}; failsafe cycles {r['failsafe_cycles']}")
+    if r.get("import_mb"):
+        lines.append("  resident memory each import adds (MB, a fresh interpreter):")
+        for name, mb in r["import_mb"].items():
+            lines.append(f"    {name:<62} {'-' if mb is None else f'{mb:6.1f}'}")
     return "\n".join(lines)
