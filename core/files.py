@@ -41,3 +41,12 @@ def write_atomic(path: str | os.PathLike, data: bytes | str, encoding: str = "ut
     with atomic_path(path) as tmp:
         tmp.write_bytes(raw)
     return Path(path)
+
+
+def relative(path: str | Path) -> str:
+    """``path`` relative to the working directory, as provenance records paths (the commands it
+    records run from there): no machine's absolute paths."""
+    try:
+        return os.path.relpath(Path(path).resolve(), Path.cwd().resolve())
+    except ValueError:  # another drive (Windows): nothing relative exists
+        return str(path)

@@ -30,8 +30,7 @@ falls short of obeying the property by the margin (zero where it does): for a co
 student how far its command lies inside a violation clause, for a discrete one how far its
 largest forbidden logit is not below its largest allowed one by ``logit_margin``.
 The student learns the properties over the whole box, not only on the states it visits: it
-needs its shield less, and the verifier's sampled violation falls from tens of per cent to
-a fraction of one (docs/training.md).
+needs its shield less (the figures: docs/results/training_distillation.md).
 
 One iteration is ``update_every`` episodes. In each control step every boat flies the
 teacher's command with probability beta, else the student's mean (no exploration noise);

@@ -24,6 +24,8 @@ import onnx
 from google.protobuf.message import DecodeError
 from onnx import helper, numpy_helper
 
+from aquashield.core.files import relative
+
 CONTRACT_KEYS = ("aquashield.observation", "aquashield.action", "aquashield.architecture",
                  "aquashield.recurrent_state")
 """Metadata every member must share: the ensemble keeps one contract."""
@@ -118,7 +120,7 @@ def average_models(paths: list[Path]) -> onnx.ModelProto:
     graph = helper.make_graph(nodes, "aquashield_ensemble", list(first.graph.input), list(first.graph.output), inits)
     model = helper.make_model(graph, opset_imports=list(first.opset_import))
     model.ir_version = first.ir_version
-    listing = [{"model": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest(),
+    listing = [{"model": relative(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest(),
                 **{k.removeprefix("aquashield."): v for k, v in meta.items()
                    if k in ("aquashield.algorithm", "aquashield.seed", "aquashield.episode", "aquashield.commit",
                             "aquashield.success_rate")}}

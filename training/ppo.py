@@ -15,7 +15,7 @@ log-probability assumes, but correlated with the last) holds a perturbation for 
 ``1 / (1 - beta)`` steps, long enough to change where the boat goes, in the spirit of
 generalized state-dependent exploration (Raffin et al., CoRL 2021). The log-probability
 is the per-step Gaussian, as there: the marginal of the noise, not its density given the
-noise before it, which learned slower and levelled lower in probes (docs/training.md).
+noise before it (the probes: docs/results/training_ppo.md).
 
 Rollouts are ``rollout`` steps of every environment. A recurrent policy is trained on
 whole per-environment sequences (minibatches of environments), run by ``nn.LSTM`` from

@@ -4,7 +4,7 @@ Double Q-learning targets, a dueling head, n-step returns and proportional prior
 replay (buffer 50,000 as in the paper). Exploration is epsilon-greedy, decayed by 0.995
 per finished episode down to 0.02 (the paper's schedule: the population's mutations
 already add parameter noise, so noisy nets are left out). The distributional (C51) head
-was measured with a prototype and brought no gain here, so it is left out (docs/training.md).
+is left out (its measurement: docs/results/training_value_based.md).
 
 With ``advantage_learning`` = alpha > 0 the target is the advantage-learning operator of
 Baird (1999) and Bellemare et al. ("Increasing the action gap", AAAI 2016):
@@ -75,7 +75,7 @@ class RainbowConfig:
     grad_clip: float = 10.0
     advantage_learning: float = 0.9
     """alpha of the advantage-learning target (0: plain double Q-learning). 0.9 as Bellemare
-    et al.; on the feed-forward network it lifts Rainbow from 81 to 88 % (docs/training.md)."""
+    et al. (its effect: docs/results/training_value_based.md)."""
     history: int = 0
     """Recurrent policies: observations before each replayed transition that the learner
     re-runs the LSTM over with gradients (0: the stored state only)."""

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquashield.core.files import relative
 from aquashield.training.options import SHIPPED_NAMES as NAMES
 from aquashield.training.options import Candidates
 
@@ -99,7 +100,7 @@ def train_command(run: Path, summary: dict) -> str:
             + (f" --teacher {summary['teacher']['file']}" if summary.get("teacher") else "")
             + (f" --student {summary['action']}" if summary["algo"] == "distill" and "action" in summary else "")
             + (" --leg-brake" if summary.get("leg_brake") else "")
-            + f" --out {run}")
+            + f" --out {relative(run)}")
 
 
 def candidate_models(run: Path, candidates: str = "best-k") -> list[Path]:
@@ -252,7 +253,7 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
 def _ship_command(cfg: ShipConfig) -> str:
     """The ``aquashield ship`` command that makes this selection."""
     return "aquashield ship " + " ".join(
-        [*map(str, cfg.runs), "--name", cfg.name, "--dest", str(cfg.dest), "--candidates", cfg.candidates,
+        [*map(relative, cfg.runs), "--name", cfg.name, "--dest", relative(cfg.dest), "--candidates", cfg.candidates,
          "--verify-timeout", f"{cfg.verify_timeout_s:g}"])
 
 
@@ -293,13 +294,13 @@ def _provenance(cfg: ShipConfig, scored: list[tuple], chosen: tuple, test: dict,
         "steps": summary["steps"],
         "wall_clock_s": round(summary["wall_s"], 1),
         "training_success_rate": training_rate,
-        "model": str(model),
+        "model": relative(model),
         "selected_as": (f"{which} (one of its best-k models by training success rate), chosen among {len(scored)} "
                         f"models of {n_runs} runs by targets reached on the evaluation scenario"),
         "selected_by": _ship_command(cfg),
         "evaluation_scenario_targets": {
             "reached": reached, "episodes": cfg.eval_episodes,
-            "candidates": {str(s[2]): s[0] for s in scored},
+            "candidates": {relative(s[2]): s[0] for s in scored},
             "how": (f"aquashield.sim_fmu.evaluate.evaluate_policy(policy, 'evaluation', {cfg.eval_episodes}, "
                     f"seed={cfg.seed})")},
         **_test_records(cfg, test, shielded),

@@ -149,8 +149,9 @@ def _toml_value(v) -> str:
         return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
     if isinstance(v, int):
         return str(v)
-    if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)  # TOML's basic strings escape as JSON's do, but for \uD800-style pairs
+    if isinstance(v, str):  # a TOML basic string: control characters and DEL escaped, the rest as it is
+        return '"' + "".join(f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F or c in '"\\' else c
+                             for c in v) + '"'
     return "[" + ", ".join(_toml_value(x) for x in v) + "]"
 
 

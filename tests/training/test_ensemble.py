@@ -10,6 +10,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
+from aquashield.core.files import relative
 from aquashield.runtime.policy import Policy
 from aquashield.shield.network import load_onnx
 from aquashield.training.ensemble import EnsembleError, average_models
@@ -48,7 +49,7 @@ def test_the_ensemble_outputs_the_mean_of_its_members(tmp_path, cls):
     first = {p.key: p.value for p in onnx.load(str(members[0])).metadata_props}
     assert meta["aquashield.action"] == first["aquashield.action"]
     listing = json.loads(meta["aquashield.ensemble"])
-    assert [e["model"] for e in listing] == [str(m) for m in members]
+    assert [e["model"] for e in listing] == [relative(m) for m in members]
     assert [e["seed"] for e in listing] == ["0", "1", "2"]
 
 

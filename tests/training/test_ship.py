@@ -14,6 +14,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
+from aquashield.core.files import relative
 from aquashield.core.index import load_index
 from aquashield.shield.spec import load_decision_properties
 from aquashield.sim_fmu.evaluate import evaluate_policy
@@ -51,11 +52,11 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     dest = root / "policies"
     prov = ship(ShipConfig(candidates, "discrete", dest, eval_episodes=4, test_episodes=4, run_by="pytest",
                            verify_timeout_s=1.0, workers=1), log=lambda _m: None)
-    reached = {str(m): evaluate_policy(m, "evaluation", 4, 0)["reached"] for r in candidates for m in _models(r)}
+    reached = {relative(m): evaluate_policy(m, "evaluation", 4, 0)["reached"] for r in candidates for m in _models(r)}
     assert len(reached) > len(candidates)  # the best-k models compete, not only each run's policy.onnx
     assert prov["evaluation_scenario_targets"]["candidates"] == reached
     model = Path(prov["model"])
-    assert reached[str(model)] == max(reached.values())
+    assert reached[str(model)] == max(reached.values()) and not model.is_absolute()  # no machine's paths
     assert prov["command"].endswith("--out " + str(model.parent if model.name == "policy.onnx" else model.parents[1]))
     onnx_bytes = (dest / "discrete.onnx").read_bytes()
     assert onnx_bytes == model.read_bytes()
@@ -98,7 +99,7 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
     monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
     prov = ship(ShipConfig([run], "discrete", tmp_path, eval_episodes=2, test_episodes=2, verify_timeout_s=1.0,
                            workers=1), log=lambda _m: None)
-    assert prov["model"] == str(target) and "aquashield ship" in prov["verified_by"]
+    assert prov["model"] == relative(target) and "aquashield ship" in prov["verified_by"]
     sha = hashlib.sha256(target.read_bytes()).hexdigest()
     assert (tmp_path / "discrete.onnx").read_bytes() == target.read_bytes()
     load_index(tmp_path / "discrete.shield", sha)
@@ -112,7 +113,7 @@ def test_an_ensemble_of_every_best_k_model_is_verified_tested_and_installed(runs
     prov = ship(ShipConfig(candidates, "discrete", tmp_path, eval_episodes=2, test_episodes=3, candidates="ensemble",
                            verify_timeout_s=1.0, workers=1), log=lambda _m: None)
     members = [m for r in candidates for m in _models(r)]
-    assert [e["model"] for e in prov["members"]] == [str(m) for m in members]
+    assert [e["model"] for e in prov["members"]] == [relative(m) for m in members]
     assert all(e["command"].startswith("aquashield train --algo per") for e in prov["members"])
     installed = tmp_path / "discrete.onnx"
     sha = hashlib.sha256(installed.read_bytes()).hexdigest()

@@ -151,7 +151,7 @@ def test_population_phases_run_in_workers_and_are_logged(tmp_path, algo):
 
 
 def test_the_replay_share_decides_how_much_of_the_evaluation_goes_into_the_replay(tmp_path):
-    """PER's lift over Rainbow comes from these transitions (docs/training.md), so the
+    """PER's lift over Rainbow comes from these transitions (docs/results/training_value_based.md), so the
     setting that keeps them out must keep them out."""
     import torch
 
