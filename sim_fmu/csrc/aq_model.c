@@ -464,9 +464,9 @@ static void derivative(const AqHull *h, const double *x, const double *nc, const
     /* Differential-thrust allocation: port prop at y = -y_prop, starboard at +y_prop. */
     const double tau[3] = {TL + TR, 0.0, h->y_prop * (TL - TR)};
     /* C_RB(nu) nu and C_A(nu_r) nu_r ([F21] ch. 6 in 3 DOF, with Y_rdot = 0).  The Munk
-     * moment (X_udot - Y_vdot) u v of C_A is neglected, as in [OTR]: on this twin hull it would
-     * need nonlinear damping terms that the data do not give, and it makes the boat
-     * directionally unstable (every turn command saturates at the same yaw rate). */
+     * moment (X_udot - Y_vdot) u v of C_A is left out, a choice of this model: [OTR] keeps it
+     * (since 2024; earlier versions cancelled it), which makes the hull directionally unstable
+     * without nonlinear damping terms that the data do not give (docs/sim_fmu.md). */
     const double crb[3] = {-h->m * r * v - h->m * h->xg * r * r, h->m * r * u, h->m * h->xg * r * u};
     const double ca[3] = {h->Yvdot * v * r, -h->Xudot * u * r, 0.0};
     /* D(nu_r) nu_r, linear plus quadratic. */
