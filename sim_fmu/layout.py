@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass, replace
 from enum import Enum
 
+from aquashield.core.contract import N_RAYS  # the lidar rays: the observation contract's
+
 MAX_CIRCLES = 32
 """Capacity for circular obstacles (``nCircles`` of them are active; one bit each of a
 boat's ``circleMask``)."""
@@ -31,8 +33,6 @@ MAX_BOXES = 16
 boat's ``boxMask``)."""
 MAX_WAVE_COMPONENTS = 32
 """Capacity for the spectral wave components of each boat's sea."""
-N_RAYS = 15
-"""Lidar rays over [-90 deg, +90 deg] of the bow (the observation contract)."""
 
 BOAT_REAL_STRIDE = 40
 BOAT_INT_STRIDE = 4
