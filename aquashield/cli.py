@@ -155,8 +155,8 @@ def _check_population_options(args: argparse.Namespace, algo, arch) -> None:
 def _cmd_bench_train(args: argparse.Namespace) -> int:
     from aquashield.bench.train import BenchTrainConfig, run
 
-    algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
-    cfg = BenchTrainConfig(out=Path(args.out), seeds=args.seeds, episodes=args.episodes, algos=algos, arch=args.arch,
+    cfg = BenchTrainConfig(out=Path(args.out), seeds=args.seeds, episodes=args.episodes, algos=args.algos,
+                           arch=Arch(args.arch),
                            jobs=args.jobs, verify_timeout_s=args.verify_timeout, verify=not args.no_verify,
                            backend=_backend(args))
     print(run(cfg, progress=sys.stderr.isatty(), summary_only=args.summary_only))
@@ -388,7 +388,8 @@ def _add_bench(sub) -> None:
     bt.add_argument("--out", default="bench_train", help="output folder (default: bench_train)")
     bt.add_argument("--seeds", type=seed_list, default="0,1,2", help="comma-separated seeds (default: 0,1,2)")
     bt.add_argument("--episodes", type=_positive_int, default=2000, help="episode budget per run (default: 2000)")
-    bt.add_argument("--algos", default=",".join(a.value for a in PAPER_ALGOS), help="comma-separated algorithms")
+    bt.add_argument("--algos", type=_paper_algos, default=PAPER_ALGOS,
+                    help=f"comma-separated algorithms (default: {','.join(a.value for a in PAPER_ALGOS)})")
     bt.add_argument("--arch", choices=[a.value for a in Arch], default="mlp", help="network of every run (default mlp)")
     bt.add_argument("--jobs", type=_positive_int, default=2, help="runs at a time (default: 2)")
     bt.add_argument("--verify-timeout", type=float, default=20.0, help="verification seconds per property")
@@ -698,6 +699,17 @@ def seed_list(text: str) -> tuple[int, ...]:
     if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"{text!r}: expected distinct non-negative seeds, e.g. 0,1,2")
     return seeds
+
+
+def _paper_algos(text: str) -> tuple:
+    """An argparse type: some of the paper's six algorithms, comma-separated ("per,ppo")."""
+    names = [a.strip() for a in text.split(",") if a.strip()]
+    known = {a.value: a for a in PAPER_ALGOS}
+    bad = [n for n in names if n not in known]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"{text!r}: {', '.join(bad) or 'nothing'} not among the paper's "
+                                         f"algorithms {', '.join(known)}")
+    return tuple(known[n] for n in names)
 
 
 def _non_negative_int(text: str) -> int:

@@ -37,8 +37,9 @@ import numpy as np
 from aquashield.core.backend import LOCAL, Backend
 from aquashield.core.files import atomic_path, write_atomic
 from aquashield.training.errors import TrainError
+from aquashield.training.options import PAPER_ALGOS, Algo, Arch
 
-ALGOS = ("rainbow", "grainbow", "per", "ppo", "gppo", "peppo")
+ALGOS = tuple(a.value for a in PAPER_ALGOS)
 LABELS = {"rainbow": "Rainbow", "grainbow": "GRainbow", "per": "PER", "ppo": "PPO", "gppo": "GPPO", "peppo": "PEPPO"}
 
 
@@ -49,8 +50,8 @@ class BenchTrainConfig:
     seeds: tuple[int, ...] = (0, 1, 2)
     episodes: int = 2000
     """Episode budget of every run."""
-    algos: tuple[str, ...] = ALGOS
-    arch: str = "mlp"
+    algos: tuple[Algo, ...] = PAPER_ALGOS
+    arch: Arch = Arch.MLP
     """Network of every run (lstm or mlp)."""
     jobs: int = 2
     """Runs at a time."""
@@ -81,15 +82,16 @@ def bootstrap_ci(x: np.ndarray, stat=iqm, reps: int = 2000, confidence: float = 
     return float(np.quantile(vals, a)), float(np.quantile(vals, 1 - a))
 
 
-def _run_dir(cfg: BenchTrainConfig, algo: str, seed: int) -> Path:
-    return cfg.out / "runs" / f"{algo}_s{seed}"
+def _run_dir(cfg: BenchTrainConfig, algo: Algo, seed: int) -> Path:
+    return cfg.out / "runs" / f"{algo.value}_s{seed}"
 
 
-def train_argv(cfg: BenchTrainConfig, algo: str, seed: int) -> list[str]:
+def train_argv(cfg: BenchTrainConfig, algo: Algo, seed: int) -> list[str]:
     """``aquashield train`` arguments of one run, with ``--resume`` when it has a checkpoint."""
     d = _run_dir(cfg, algo, seed)
-    argv = ["train", "--algo", algo, "--arch", cfg.arch, "--seed", str(seed), "--episodes", str(cfg.episodes),
-            "--out", str(d), "--verify-timeout", str(cfg.verify_timeout_s), "--workers", "2", *cfg.backend.cli_args()]
+    argv = ["train", "--algo", algo.value, "--arch", cfg.arch.value, "--seed", str(seed),
+            "--episodes", str(cfg.episodes), "--out", str(d), "--verify-timeout", str(cfg.verify_timeout_s),
+            "--workers", "2", *cfg.backend.cli_args()]
     if not cfg.verify:
         argv.append("--no-verify")
     if (d / "checkpoint.pt").exists():
@@ -97,8 +99,8 @@ def train_argv(cfg: BenchTrainConfig, algo: str, seed: int) -> list[str]:
     return argv
 
 
-def _log_path(cfg: BenchTrainConfig, algo: str, seed: int) -> Path:
-    return cfg.out / "logs" / f"{algo}_s{seed}.log"
+def _log_path(cfg: BenchTrainConfig, algo: Algo, seed: int) -> Path:
+    return cfg.out / "logs" / f"{algo.value}_s{seed}.log"
 
 
 def run_all(cfg: BenchTrainConfig, progress: bool = True) -> None:
@@ -117,8 +119,8 @@ def run_all(cfg: BenchTrainConfig, progress: bool = True) -> None:
         bar.close()
 
 
-def _failed(cfg: BenchTrainConfig, algo: str, seed: int, why: str) -> TrainError:
-    return TrainError(f"run {algo} seed {seed} failed ({why}); see {_log_path(cfg, algo, seed)}")
+def _failed(cfg: BenchTrainConfig, algo: Algo, seed: int, why: str) -> TrainError:
+    return TrainError(f"run {algo.value} seed {seed} failed ({why}); see {_log_path(cfg, algo, seed)}")
 
 
 def _run_all_local(cfg: BenchTrainConfig, todo: list[tuple[str, int]], bar) -> None:
@@ -205,7 +207,7 @@ def summarise(cfg: BenchTrainConfig) -> dict:
         if not runs:
             continue
         sums = [json.loads((r / "summary.json").read_text()) for r in runs]
-        curves[a] = np.stack([_curve(r, cfg.episodes) for r in runs])
+        curves[a.value] = np.stack([_curve(r, cfg.episodes) for r in runs])
         final = np.array([s["final_success_rate"] for s in sums])
         reached = [s["episodes_to_95"] is not None for s in sums]
         ep95 = np.array([s["episodes_to_95"] if s["episodes_to_95"] is not None else cfg.episodes + 1 for s in sums])
@@ -218,7 +220,8 @@ def summarise(cfg: BenchTrainConfig) -> dict:
                 v = [p[k] for p in s.get("verification", []) if p[k] is not None]
                 vals.append(float(np.mean(v)) if v else np.nan)
             row[k] = np.array(vals)
-        table[a] = {"runs": len(runs), "seeds": [json.loads((r / "summary.json").read_text())["seed"] for r in runs],
+        seeds = [json.loads((r / "summary.json").read_text())["seed"] for r in runs]
+        table[a.value] = {"runs": len(runs), "seeds": seeds,
                     "reached_95": int(sum(reached)), "censored_95": not all(reached),
                     **{k: {"iqm": iqm(v), "ci95": bootstrap_ci(v), "values": v.tolist()} for k, v in row.items()
                        if not np.isnan(v).any()}}
@@ -252,7 +255,7 @@ def _plot(cfg: BenchTrainConfig, curves: dict[str, np.ndarray]) -> Path:
         ax.set_ylim(0, 100)
         n = sorted({c.shape[0] for a, c in curves.items() if a in names})
         seeds = "/".join(map(str, n)) + " seed" + ("s" if n != [1] else "")
-        ax.set_title(f"{title}, {cfg.arch}, {seeds} (mean and s.d.)", fontsize=9)
+        ax.set_title(f"{title}, {cfg.arch.value}, {seeds} (mean and s.d.)", fontsize=9)
         if any(a in curves for a in names):
             ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
@@ -271,7 +274,7 @@ def _fmt(entry: dict | None, scale: float = 1.0, digits: int = 0, censored: bool
 
 
 def _write_table(cfg: BenchTrainConfig, table: dict) -> None:
-    lines = [f"Budget {cfg.episodes} episodes, network {cfg.arch}. Interquartile mean over seeds [95 % bootstrap "
+    lines = [f"Budget {cfg.episodes} episodes, network {cfg.arch.value}. Interquartile mean over seeds [95 % bootstrap "
              "CI].", "",
              "| algorithm | seeds | final success | episodes to 95 % | wall-clock to 95 % | reached 95 % "
              "| population share | violation (upper bound) | violation (sampled) |",
@@ -291,9 +294,9 @@ def _write_table(cfg: BenchTrainConfig, table: dict) -> None:
 
 
 def run(cfg: BenchTrainConfig, progress: bool = True, summary_only: bool = False) -> str:
-    unknown = sorted(set(cfg.algos) - set(ALGOS))
+    unknown = sorted(a.value for a in set(cfg.algos) - set(PAPER_ALGOS))
     if unknown:
-        raise ValueError(f"unknown algorithms {unknown}; choose from {', '.join(ALGOS)}")
+        raise ValueError(f"algorithms {unknown} are not among the paper's; choose from {', '.join(ALGOS)}")
     if not cfg.seeds:
         raise ValueError("give at least one seed")
     cfg.out.mkdir(parents=True, exist_ok=True)

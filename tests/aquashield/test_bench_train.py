@@ -28,8 +28,10 @@ def test_bootstrap_interval_brackets_the_estimate():
 @pytest.mark.parametrize("algos, panels", [(("ppo", "peppo"), 1), (("per",), 1), (("rainbow", "ppo"), 2)])
 def test_the_curves_have_a_panel_per_family_that_ran(tmp_path, algos, panels):
     from aquashield.bench.train import BenchTrainConfig, _plot
+    from aquashield.training.options import Algo, Arch
 
-    cfg = BenchTrainConfig(tmp_path, (0, 1), 10, algos, "mlp", 1, 1.0, False)
+    cfg = BenchTrainConfig(out=tmp_path, seeds=(0, 1), episodes=10, algos=tuple(Algo(a) for a in algos), arch=Arch.MLP,
+                           jobs=1, verify_timeout_s=1.0, verify=False)
     curves = {a: np.random.default_rng(0).random((2, 10)) for a in algos}
     png = _plot(cfg, curves).read_bytes()
     width = int.from_bytes(png[16:20], "big")  # the PNG header's width

@@ -195,9 +195,10 @@ def test_training_with_population_phases_on_ray_equals_local(ray_cluster, tmp_pa
 # ------------------------------------------------------------------ the sweep
 def _sweep(out: Path, backend: Backend, algos: tuple[str, ...], episodes: int):
     from aquashield.bench.train import BenchTrainConfig
+    from aquashield.training.options import Algo, Arch
 
-    return BenchTrainConfig(out, seeds=(0,), episodes=episodes, algos=algos, arch="mlp", jobs=2, verify=False,
-                            backend=backend)
+    return BenchTrainConfig(out, seeds=(0,), episodes=episodes, algos=tuple(Algo(a) for a in algos), arch=Arch.MLP,
+                            jobs=2, verify=False, backend=backend)
 
 
 def test_a_sweep_on_ray_equals_the_local_sweep(ray_cluster, tmp_path):
