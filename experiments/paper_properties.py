@@ -1,6 +1,6 @@
 """Violation figures of the paper's three properties on trained-looking networks.
 
-Until the training issue lands, the networks are fitted to a hand-written rule controller
+The networks are fitted to a hand-written rule controller
 that behaves as the properties ask (:func:`rule_action`): observations come from runs of
 the dynamic-window baseline in the training scenario plus observations drawn from the
 properties' input boxes, all labelled by the rule controller.
