@@ -1,11 +1,13 @@
 """A network as the verifier sees it: operations on flat float64 vectors.
 
 :func:`load_onnx` turns an ONNX graph into a :class:`Network`: a topologically ordered
-list of a few primitive operations on flat vectors (row-major element order, batch
-dimension 1). Shape-only operators (Flatten, Reshape, Squeeze, Unsqueeze, Identity)
-become aliases; Gemm, MatMul, Add, Sub and Mul by constants become :class:`Affine`;
-one-step LSTMs are decomposed into affine maps, sigmoid/tanh, slices and elementwise
-products. Any other operator is refused with its name and node.
+list of a few primitive operators on flat vectors (row-major element order, batch
+dimension 1), the classes of :mod:`aquashield.shield.ops`, which hold every rule of an
+operator (evaluation and bounds). Shape-only operators (Flatten, Reshape, Squeeze,
+Unsqueeze, Identity) become aliases; Gemm, MatMul, Add, Sub and Mul by constants become
+:class:`Affine`; Relu, Sigmoid and Tanh become their :class:`Activation` classes; one-step
+LSTMs are decomposed into affine maps, sigmoid/tanh, slices and elementwise products. Any
+other operator is refused with its name and node.
 
 Weights are converted from the model's float32 to float64 exactly; all verification
 arithmetic is float64.
@@ -16,83 +18,15 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from aquashield.shield.ops import Activation, Affine, Op, Product, Sigmoid, Slice, Tanh, operator_classes
+
 
 class NetworkError(ValueError):
     """The ONNX model cannot be verified as it is; the message names the node and the fix."""
-
-
-# ------------------------------------------------------------------ operations
-@dataclass(frozen=True)
-class Affine:
-    """``out = sum_k weights[k] @ inputs[k] + bias``; weights[k] has shape (size, len(inputs[k]))."""
-
-    output: str
-    inputs: tuple[str, ...]
-    weights: tuple[np.ndarray, ...]
-    bias: np.ndarray
-
-    @property
-    def size(self) -> int:
-        return self.bias.shape[0]
-
-    @cached_property
-    def identity(self) -> tuple[bool, ...]:
-        """Which weights are exact identity matrices (their products are skipped, exactly)."""
-        return tuple(w.shape[0] == w.shape[1] and np.array_equal(w, np.eye(w.shape[0])) for w in self.weights)
-
-
-@dataclass(frozen=True)
-class Activation:
-    """Elementwise ``relu``, ``sigmoid`` or ``tanh``."""
-
-    output: str
-    input: str
-    kind: str
-    size: int
-
-    @property
-    def inputs(self) -> tuple[str, ...]:
-        return (self.input,)
-
-
-@dataclass(frozen=True)
-class Product:
-    """Elementwise product of two variable vectors of equal size (LSTM cell update)."""
-
-    output: str
-    left: str
-    right: str
-    size: int
-
-    @property
-    def inputs(self) -> tuple[str, ...]:
-        return (self.left, self.right)
-
-
-@dataclass(frozen=True)
-class Slice:
-    """``out = input[start:stop]``."""
-
-    output: str
-    input: str
-    start: int
-    stop: int
-
-    @property
-    def size(self) -> int:
-        return self.stop - self.start
-
-    @property
-    def inputs(self) -> tuple[str, ...]:
-        return (self.input,)
-
-
-Op = Affine | Activation | Product | Slice
 
 
 @dataclass
@@ -124,24 +58,14 @@ class Network:
         return vals[output or self.outputs[0]]
 
     def run(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """Every value (B, size) for a batch of concatenated inputs ``x`` (B, input_size)."""
         vals: dict[str, np.ndarray] = {}
         start = 0
         for name, n in self.inputs:
             vals[name] = x[:, start:start + n]
             start += n
         for op in self.ops:
-            if isinstance(op, Affine):
-                y = np.broadcast_to(op.bias, (x.shape[0], op.size)).copy()
-                for w, name in zip(op.weights, op.inputs, strict=True):
-                    y += vals[name] @ w.T
-            elif isinstance(op, Activation):
-                v = vals[op.input]
-                y = np.maximum(v, 0.0) if op.kind == "relu" else np.tanh(v) if op.kind == "tanh" else _sigmoid(v)
-            elif isinstance(op, Product):
-                y = vals[op.left] * vals[op.right]
-            else:
-                y = vals[op.input][:, op.start:op.stop]
-            vals[op.output] = y
+            vals[op.output] = op.evaluate([vals[name] for name in op.inputs])
         return vals
 
     def with_output_map(self, c: np.ndarray, d: np.ndarray, output: str | None = None) -> Network:
@@ -153,12 +77,10 @@ class Network:
         return Network(self.inputs, [*self.ops, spec], ["__spec__"], sizes, self.sha256, self.recurrent)
 
 
-def _sigmoid(v: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * v))
-
-
 # ------------------------------------------------------------------ ONNX loading
-SUPPORTED = ("Gemm", "MatMul", "Add", "Sub", "Mul", "Relu", "Sigmoid", "Tanh", "Flatten", "Reshape",
+ACTIVATIONS: dict[str, type[Activation]] = {cls.onnx_op: cls for cls in operator_classes(Activation)}
+"""Elementwise ONNX operators by op_type: every concrete :class:`Activation` class."""
+SUPPORTED = ("Gemm", "MatMul", "Add", "Sub", "Mul", *ACTIVATIONS, "Flatten", "Reshape",
              "Squeeze", "Unsqueeze", "Constant", "Identity", "LSTM")
 
 
@@ -284,9 +206,9 @@ def _convert(b: _Builder, node) -> None:
             return
         b.alias[outs[0]] = src
         return
-    if op in ("Relu", "Sigmoid", "Tanh"):
+    if op in ACTIVATIONS:
         src = _need_var(b, ins[0], node)
-        b.emit(Activation(outs[0], src, op.lower(), b.sizes[src]))
+        b.emit(ACTIVATIONS[op](outs[0], src, b.sizes[src]))
         return
     if op in ("MatMul", "Gemm"):
         x = _need_var(b, ins[0], node)
@@ -385,13 +307,13 @@ def _lstm(b: _Builder, node, ins: Sequence[str], outs: Sequence[str], attrs: dic
     parts = {}
     for k, gate in enumerate("iofc"):
         s = b.emit(Slice(b.fresh(f"lstm.{gate}"), gates, k * hidden, (k + 1) * hidden))
-        kind = "tanh" if gate == "c" else "sigmoid"
-        parts[gate] = b.emit(Activation(b.fresh(f"lstm.{gate}act"), s, kind, hidden))
+        act = Tanh if gate == "c" else Sigmoid
+        parts[gate] = b.emit(act(b.fresh(f"lstm.{gate}act"), s, hidden))
     fc = b.emit(Product(b.fresh("lstm.fc"), parts["f"], c0, hidden))
     ig = b.emit(Product(b.fresh("lstm.ig"), parts["i"], parts["c"], hidden))
     c1 = b.emit(Affine(outs[2] if len(outs) > 2 and outs[2] else b.fresh("lstm.c"), (fc, ig),
                        (np.eye(hidden), np.eye(hidden)), np.zeros(hidden)))
-    tc = b.emit(Activation(b.fresh("lstm.tanhc"), c1, "tanh", hidden))
+    tc = b.emit(Tanh(b.fresh("lstm.tanhc"), c1, hidden))
     h1 = b.emit(Product(outs[1] if len(outs) > 1 and outs[1] else b.fresh("lstm.h"), parts["o"], tc, hidden))
     if outs and outs[0]:
         b.alias[outs[0]] = h1  # Y = the single step's hidden state
