@@ -65,8 +65,6 @@ for sigmoid as well) are evaluated by libm with errors of a few ulp; their resul
 widened by ``ACT_MARGIN`` and clipped to the function's range.
 """
 
-# l, u: the verification literature's names for lower and upper bounds (as in bounds.py).
-# ruff: noqa: E741
 from __future__ import annotations
 
 import inspect
