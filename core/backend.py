@@ -98,9 +98,8 @@ LOCAL = Backend()
 def _local_worker_start(initializer: Callable[..., None] | None, initargs: tuple) -> None:
     """First call in each local worker process: one BLAS/OpenMP thread, since the workers
     are the parallelism. A forked worker inherits the parent's thread pools, which an
-    environment variable set now no longer changes; without this limit two workers with two
-    OpenBLAS threads each made the verifier 2.7 times slower on 2 cores (Ray's workers start
-    with OMP_NUM_THREADS=1)."""
+    environment variable set now no longer changes, and two workers with two OpenBLAS threads
+    each oversubscribe the cores (Ray's workers start with OMP_NUM_THREADS=1)."""
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)

@@ -42,8 +42,8 @@ from aquashield.training.teacher import Teacher
 @dataclass(frozen=True)
 class PPOConfig:
     gamma: float = 0.995
-    """Discount per control step (a 20 s horizon: with astern thrust and correlated noise
-    0.99 learned far slower, 57 against 83 % on seed 0)."""
+    """Discount per control step (a 20 s horizon; 0.99 learned slower with astern thrust and
+    correlated noise: docs/results/training_ppo.md)."""
     gae_lambda: float = 0.9
     """GAE's lambda (0.95 ended 2-16 points lower on each of seeds 0-2, last 100 episodes)."""
     rollout: int = 256
@@ -277,8 +277,7 @@ class PPO:
     def policy_changed(self) -> None:
         """Called after the population blended a child into the policy. Adam's moments are
         kept: a fresh Adam's first steps move every weight by about the learning rate, a
-        jolt on top of the crossover (PEPPO seeds 0/2, mean success over episodes
-        1500-2000: 84/84 % kept against 81/81 % reset)."""
+        jolt on top of the crossover (measured: docs/results/training_ppo.md)."""
 
     def obs_normaliser(self) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) that the policy's input is normalised with (folded into the export)."""

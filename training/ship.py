@@ -53,8 +53,8 @@ class ShipConfig:
     eval_episodes: int = 36
     """Episodes on the evaluation scenario per candidate (3 tours of its 12 targets)."""
     test_episodes: int = 300
-    """Episodes on the unseen test scenario, flown unshielded and then shielded (48 gave a
-    standard error near 5 points on a success rate near 85 %)."""
+    """Episodes on the unseen test scenario, flown unshielded and then shielded (enough for a
+    standard error near 2 points on a success rate near 90 %)."""
     seed: int = 0
     run_by: str | None = None
     """The command that trained the runs (a benchmark), recorded beside each run's own."""
