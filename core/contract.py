@@ -71,7 +71,7 @@ The hull's yaw rate saturates near 20 deg/s (its quadratic yaw damping), so the 
 differ mostly in speed: the pivot turns sail a 2.8 m radius at 1 m/s, the plain turns
 7 m at 1.9 m/s (steady values in calm water, ``aquashield.sim_fmu.baseline.action_kinematics``).
 Braking in the tight turn is what lets a boat at 3 m/s avoid a wall 5 m ahead (the table's
-first version, with the inner motor at -0.6, turned wider: docs/results/simulation.md)."""
+first version, with the inner motor at -0.6, turned wider: docs/environments.md)."""
 
 
 def wrap_pi(angle_rad: np.ndarray) -> np.ndarray:
