@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from aquashield.core.contract import LEG_BRAKE, LegBrake
+from aquashield.core.contract import BRAKE_POWERS, LEG_BRAKE, LegBrake
 
 if TYPE_CHECKING:
     from aquashield.sim_fmu.scenario import Scenario
@@ -74,10 +74,10 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
         for _ in tqdm(range(episodes), desc=label, unit="episode", disable=not progress):
             if guard is not None:
                 snap = env.task.get_state()
-                alone, _ = _episode(env, free, obs, info["braking"], Counter())
+                alone, _ = fly_episode(env, free, obs, info["braking"], Counter())
                 paired[alone] += 1
                 env.task.set_state(snap)
-            outcome, since = _episode(env, shielded, obs, info["braking"], out)
+            outcome, since = fly_episode(env, shielded, obs, info["braking"], out)
             out[outcome] += 1
             if guard is not None:
                 out["shield_caused_collisions"] += outcome == "collisions" != alone
@@ -100,21 +100,23 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     return result
 
 
-def _episode(env, step, obs: np.ndarray, braking: bool, out: Counter) -> tuple[str, int | None]:
+def fly_episode(env, step, obs: np.ndarray, braking: bool, out: Counter, on_step=None) -> tuple[str, int | None]:
     """Flies one episode from ``obs`` with the control step ``step``, counting its control steps in
     ``out["steps"]`` and those of them the leg brake took in ``out["brake_steps"]`` (the guard counts
     its checks and interventions): (outcome, control steps from the last intervention to the end,
-    or None)."""
+    or None). ``on_step(obs, motors, braking)``, when given, sees each step before it is taken."""
     step.policy.reset()  # the recurrent state starts afresh at every target
     since = None
     idle = 0 if step.policy.discrete else np.zeros(2, np.float32)  # the env ignores a braking step's action
     while True:
         if braking:
-            action, replaced = idle, False
+            action, replaced, motors = idle, False, BRAKE_POWERS
             out["brake_steps"] += 1
         else:
             command = step.decide(obs)  # the exact observation: its uncertainty box is the point
-            action, replaced = command.policy_command(), command.replaced
+            action, replaced, motors = command.policy_command(), command.replaced, command.motors
+        if on_step is not None:
+            on_step(obs, motors, braking)
         since = 0 if replaced else (None if since is None else since + 1)
         obs, _r, term, trunc, info = env.step(action)
         braking = info["braking"]

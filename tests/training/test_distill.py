@@ -11,6 +11,7 @@ import onnx
 import pytest
 import torch
 
+from aquashield.core.files import relative
 from aquashield.core.index import load_index
 from aquashield.runtime.guard import ShieldGuard
 from aquashield.runtime.policy import Policy
@@ -332,7 +333,7 @@ def test_the_leg_brake_flies_in_distillation_alone(tmp_path, capsys):
                  str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["leg_brake"] == {"angle_deg": 60.0, "stop_speed_mps": 0.3, "max_s": 3.0}
-    assert train_command(out, summary).endswith(f" --leg-brake --out {out}")  # the provenance's command
+    assert train_command(out, summary).endswith(f" --leg-brake --out {relative(out)}")  # the provenance's command
     plain = tmp_path / "plain"
     assert main(["train", "--algo", "distill", "--teacher", str(TEACHER), *common, "--out", str(plain)]) == 0
     assert json.loads((plain / "summary.json").read_text())["leg_brake"] is None
