@@ -254,6 +254,15 @@ def _cmd_bench_backends(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_collisions(args: argparse.Namespace) -> int:
+    from aquashield.bench.collisions import as_json, run, table
+
+    result = run([Path(p) for p in args.policies], tuple(s.strip() for s in args.scenarios.split(",") if s.strip()),
+                 args.episodes, args.seeds, args.shield, progress=sys.stderr.isatty())
+    print(as_json(result, args.windows) if args.json else table(result))
+    return 0
+
+
 def _cmd_bench_index(args: argparse.Namespace) -> int:
     from aquashield.bench.index import run
 
@@ -415,6 +424,16 @@ def _add_bench(sub) -> None:
     bb.add_argument("--policy", help="discrete ONNX policy to verify (default: the shipped policies/discrete.onnx)")
     bb.add_argument("--ray-address", default=None, help="Ray cluster to join; default: a local Ray instance")
     bb.set_defaults(func=_cmd_bench_backends)
+    bc = bsub.add_parser("collisions", help="collision anatomy: how policies collide, from the 3 s before each "
+                                            "contact (contact side, motion mode, properties in force)")
+    bc.add_argument("policies", nargs="+", help="ONNX policies (with --shield: their index beside each, .shield)")
+    bc.add_argument("--scenarios", default="test,varied", help="comma-separated scenarios (default: test,varied)")
+    bc.add_argument("--episodes", type=_positive_int, default=300, help="episodes per seed (default: 300)")
+    bc.add_argument("--seeds", type=seed_list, default=(0,), help="comma-separated seeds (default: 0)")
+    bc.add_argument("--shield", action="store_true", help="fly behind each policy's shield index")
+    bc.add_argument("--json", action="store_true", help="print one JSON object")
+    bc.add_argument("--windows", action="store_true", help="with --json: each collision's 3 s window, step by step")
+    bc.set_defaults(func=_cmd_bench_collisions)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)

@@ -103,3 +103,18 @@ def test_train_runs_as_a_process_and_refuses_bad_requests(tmp_path):
     assert missing.returncode == 2 and "no checkpoint" in missing.stderr
     bad = run("train", "--algo", "per", "--out", str(tmp_path / "x"), "--episodes", "0")
     assert bad.returncode == 2 and "must be at least 1" in bad.stderr
+
+
+def test_bench_collisions_prints_a_table_and_one_json_object(tmp_path):
+    from aquashield.policies.reference import write_reference_policy
+
+    policy = write_reference_policy(tmp_path / "ref.onnx", True)
+    out = run("bench", "collisions", str(policy), "--scenarios", "test", "--episodes", "20", "--json")
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)["runs"][0]
+    assert r["reached"] + r["collisions"] + r["timeouts"] == 20
+    assert sum(r["by_mode"].values()) == r["collisions"] == len(r["collisions_described"])
+    out = run("bench", "collisions", str(policy), "--scenarios", "test", "--episodes", "5")
+    assert out.returncode == 0 and "| ref.onnx | test |" in out.stdout
+    out = run("bench", "collisions", str(policy), "--shield")
+    assert out.returncode == 2 and "has no index beside it" in out.stderr
