@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from aquashield.core.files import relative
 from aquashield.sim_fmu.anatomy import Contact, Mode, collision_anatomy, summary
 
 
@@ -47,7 +48,7 @@ def table(result: dict) -> str:
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "---|" * len(head))
     for r in result["runs"]:
-        cells = [Path(r["policy"]).name, r["scenario"], r["reached"], r["collisions"], r["timeouts"],
+        cells = [relative(r["policy"]), r["scenario"], r["reached"], r["collisions"], r["timeouts"],
                  *(r["by_mode"][m] for m in modes), *(r["by_contact"][c] for c in contacts),
                  r["property_in_force"], r["front_ray_within_3_5_m"]]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")

@@ -114,7 +114,7 @@ def test_bench_collisions_prints_a_table_and_one_json_object(tmp_path):
     r = json.loads(out.stdout)["runs"][0]
     assert r["reached"] + r["collisions"] + r["timeouts"] == 20
     assert sum(r["by_mode"].values()) == r["collisions"] == len(r["collisions_described"])
-    out = run("bench", "collisions", str(policy), "--scenarios", "test", "--episodes", "5")
-    assert out.returncode == 0 and "| ref.onnx | test |" in out.stdout
+    out = run("bench", "collisions", str(policy), "--scenarios", "test", "--episodes", "5", cwd=tmp_path)
+    assert out.returncode == 0 and "| ref.onnx | test |" in out.stdout  # the policy's path from where it ran
     out = run("bench", "collisions", str(policy), "--shield")
     assert out.returncode == 2 and "has no index beside it" in out.stderr
