@@ -1,9 +1,11 @@
 """The shield at run time: the verifier's index decides whether the policy's action may pass.
 
-For every property of the index whose input box contains the observation (its
-precondition holds), the observation's uncertainty box is checked against the
-property's violated and unknown leaves. Where it touches one, the property is *in
-force*: the action must satisfy it.
+For every property of the index, the observation's uncertainty box is checked against the
+property's input boxes and, inside them, its violated and unknown leaves. Where it touches
+one, the property is *in force*: its precondition can hold for the true observation, the
+policy is not proven to obey it there, and the action must satisfy it. A precondition that
+holds at the estimate only is not required: an estimate just outside a property's box whose
+uncertainty box reaches into it puts the property in force.
 
 * Discrete policies: an action in the property's forbidden set is replaced by the allowed
   action whose motor command (the policy's action table) is nearest the forbidden one's, ties
@@ -99,22 +101,18 @@ class ShieldGuard:
                 raise ValueError(f"{index.path}: property {t.property} is over {t.n_outputs} actions, the action "
                                  f"table has {len(self.motor_table)} rows; was the index built for this policy?")
 
-    @staticmethod
-    def _inside(t, x) -> bool:
-        return any(all(lo[i] <= x[i] <= hi[i] for i in range(len(x))) for lo, hi in t.roots)
-
     def in_force(self, obs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list:
-        """Trees whose precondition holds at ``obs`` and whose region around it is not proven safe.
-        For a recurrent policy ``obs``, ``lo`` and ``hi`` carry the state after the observation."""
+        """Trees whose precondition can hold somewhere in the uncertainty box [``lo``, ``hi``] of
+        ``obs`` (the box meets one of the property's input boxes) and whose leaves there are not
+        all proven safe. For a recurrent policy ``obs``, ``lo`` and ``hi`` carry the state after
+        the observation."""
         out = []
         x, a, b = obs.tolist(), lo.tolist(), hi.tolist()
         for t in self.index.trees:
             if len(t.roots[0][0]) != len(x):
                 raise ValueError(f"{self.index.path}: property {t.property} is over {len(t.roots[0][0])} inputs, "
                                  f"the policy's query has {len(x)}; was the index built for this policy?")
-            if not self._inside(t, x):
-                continue
-            if t.box_touches_bad(a, b):  # the box contains obs, so this covers obs's own leaf
+            if t.box_touches_bad(a, b):  # meets a root box and, in it, a violated or unknown leaf
                 out.append(t)
         return out
 

@@ -18,8 +18,8 @@ from aquashield.runtime.policy import Policy, PolicyError
 CONT = Path(__file__).resolve().parents[2] / "shield" / "properties" / "paper_continuous.toml"
 
 
-def _tree(name, clauses, forbidden=(), n_outputs=2, bad=True):
-    # A one-leaf tree over the whole domain, labelled violated or holds.
+def _tree(name, clauses, forbidden=(), n_outputs=2, bad=True, roots=None):
+    # A one-leaf tree over the whole domain (or ``roots``), labelled violated or holds.
     from aquashield.core.index import Label
 
     label = int(Label.VIOLATED if bad else Label.HOLDS)
@@ -28,7 +28,8 @@ def _tree(name, clauses, forbidden=(), n_outputs=2, bad=True):
     def mv(fmt, vals):
         return memoryview(np.asarray(vals, types[fmt]).tobytes()).cast(fmt)
 
-    return IndexTree(name, clauses, n_outputs, tuple(forbidden), [([0.0] * 16 + [-1.0], [1.0] * 17)], "violated",
+    roots = roots if roots is not None else [([0.0] * 16 + [-1.0], [1.0] * 17)]
+    return IndexTree(name, clauses, n_outputs, tuple(forbidden), roots, "violated",
                      0.0, 1.0, mv("i", [-1]), mv("i", [-1]), mv("d", [0.0]), mv("B", [label]), mv("B", [int(bad)]))
 
 
@@ -84,6 +85,21 @@ def test_discrete_guard_refuses_an_unknown_repair_or_a_missing_action_table():
         ShieldGuard(index, discrete=True)
     with pytest.raises(ValueError, match="property rule is over 7 actions, the action table has 5 rows"):
         ShieldGuard(index, discrete=True, motor_table=DISCRETE_MOTOR_TABLE[:5])
+
+
+def test_a_property_is_in_force_where_its_precondition_can_hold_anywhere_in_the_uncertainty_box():
+    lo, hi = [0.0] * 16 + [-1.0], [1.0] * 17
+    lo[5], hi[5] = 0.0, 0.5  # the precondition: ray 5 (26 degrees to port) reads under half its range
+    g = ShieldGuard(ShieldIndex(Path("x"), "", "symbolic", [_tree("near", [], (0,), 7, roots=[(lo, hi)])]),
+                    discrete=True, motor_table=DISCRETE_MOTOR_TABLE)
+    obs = np.full(17, 0.7, np.float32)
+    obs[5] = 0.55  # the estimate lies just outside the box
+    assert g.in_force(obs, obs, obs) == []
+    box_lo, box_hi = obs.copy(), obs.copy()
+    box_lo[5], box_hi[5] = 0.45, 0.65  # but the true reading can be inside it
+    assert [t.property for t in g.in_force(obs, box_lo, box_hi)] == ["near"]
+    box_lo[5] = 0.52  # an uncertainty box that stays outside leaves it out of force
+    assert g.in_force(obs, box_lo, box_hi) == []
 
 
 def test_proven_regions_are_not_in_force():
