@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from aquashield import policies
-from aquashield.core.config import bounded, build, read_table
+from aquashield.core.config import bounded
+from aquashield.core.config import load as load_config
 from aquashield.core.contract import LEG_BRAKE
 from aquashield.core.files import write_atomic
 from aquashield.shield.spec import PROPERTY_DIR
@@ -63,9 +64,7 @@ class DemoConfig:
     @staticmethod
     def load(path: str | Path | None, **overrides) -> DemoConfig:
         """The settings of the file ``path`` (None: the defaults) with ``overrides`` (None: keep)."""
-        data = read_table(path, "demo config") if path is not None else {}
-        data.update({k: (str(v) if isinstance(v, Path) else v) for k, v in overrides.items() if v is not None})
-        return build(DemoConfig, data, str(path) if path is not None else "")
+        return load_config(DemoConfig, path, "demo config", overrides=overrides)
 
 
 @dataclass(frozen=True)

@@ -96,28 +96,20 @@ def build(cls: type[T], data: Any, where: str = "") -> T:
         raise ConfigError(where, f"{where}: {text}" if where else text) from None
 
 
-def load(cls: type[T], path: str | Path, what: str = "config", rename: Mapping[str, str] | None = None,
-         defaults: Mapping[str, Any] | None = None) -> T:
-    """:func:`build` of ``cls`` from the file ``path``; ``rename`` maps the file's key names to
-    field names (e.g. TOML's ``[[circle]]`` to ``circles``), ``defaults`` fills keys the file
-    leaves out."""
-    data = read_table(path, what)
+def load(cls: type[T], path: str | Path | None, what: str = "config", rename: Mapping[str, str] | None = None,
+         defaults: Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None) -> T:
+    """:func:`build` of ``cls`` from the file ``path`` (None: no file, the defaults); ``rename``
+    maps the file's key names to field names (e.g. TOML's ``[[circle]]`` to ``circles``),
+    ``defaults`` fills keys the file leaves out, ``overrides`` (e.g. command-line flags; None
+    values keep the file's) replace them."""
+    data = read_table(path, what) if path is not None else {}
     for src, dst in (rename or {}).items():
         if src in data:
             data[dst] = data.pop(src)
     for key, value in (defaults or {}).items():
         data.setdefault(key, value)
-    return build(cls, data, str(path))
-
-
-def from_namespace(cls: type[T], namespace: Any, **extra: Any) -> T:
-    """``cls`` from the attributes of ``namespace`` (e.g. parsed arguments) that name its fields,
-    by name; ``extra`` sets or overrides fields. Values are used as they are (argparse has
-    already converted them)."""
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
-    kwargs = {n: getattr(namespace, n) for n in names if hasattr(namespace, n)}
-    kwargs.update(extra)
-    return cls(**kwargs)
+    data.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    return build(cls, data, str(path) if path is not None else "")
 
 
 # --------------------------------------------------------------- conversion
@@ -163,6 +155,8 @@ def convert(tp: Any, value: Any, key: str) -> Any:
             raise _bad(key, value, "must be a string")
         return value
     if tp is Path:
+        if isinstance(value, Path):
+            return value
         if not isinstance(value, str) or not value:
             raise _bad(key, value, "must be a path (a non-empty string)")
         return Path(value)

@@ -125,6 +125,10 @@ class IndexTree:
     def n_leaves(self) -> int:
         return (len(self.label) + len(self.roots)) // 2
 
+    def contains(self, x) -> bool:
+        """Whether point ``x`` lies in one of the tree's closed root boxes (the property's precondition holds)."""
+        return any(all(map(le, lo, x)) and all(map(le, x, hi)) for lo, hi in self.roots)
+
     def labels_at(self, x) -> set[Label]:
         """Labels of the leaves whose closed boxes contain point ``x`` (empty: outside the domain)."""
         dim, left, value, label = self.dim, self.left, self.value, self.label

@@ -22,6 +22,7 @@ In order:
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
@@ -95,19 +96,20 @@ class ControlStep:
         """Whether this period brakes at forward speed ``surge_mps`` (for a new target far off the bow)."""
         return self.brake is not None and self.brake.braking_one(0, surge_mps)
 
-    def __call__(self, obs: np.ndarray, surge_mps: float, lo: np.ndarray | None = None,
-                 hi: np.ndarray | None = None) -> Command:
-        """The command for this period at observation ``obs`` (float32, the contract's), whose
-        uncertainty box is [``lo``, ``hi``] (None: the point ``obs``), at forward speed ``surge_mps``."""
+    def __call__(self, obs: np.ndarray, surge_mps: float, box: Callable[[], tuple] | None = None) -> Command:
+        """The command for this period at observation ``obs`` (float32, the contract's) and forward
+        speed ``surge_mps``; ``box()`` gives the observation's uncertainty box (lo, hi), computed
+        only when the shield checks (None: the point ``obs``)."""
         if self.brake is not None:
             brake = self.brake.braking_one(0, surge_mps)
             self.brake.advance_one(0, brake)
             if brake:
                 return Command(_BRAKE, Source.BRAKE)
-        return self.decide(obs, lo, hi)
+        return self.decide(obs, box)
 
-    def decide(self, obs: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> Command:
-        """The policy's command at ``obs``, through the shield when there is one (no leg brake)."""
+    def decide(self, obs: np.ndarray, box: Callable[[], tuple] | None = None) -> Command:
+        """The policy's command at ``obs``, through the shield when there is one (no leg brake);
+        ``box`` as for :meth:`__call__`, its time counted in the shield's."""
         pol = self.policy
         t0 = time.perf_counter()
         state = pol.state_vector() if self.guard is not None else None
@@ -118,7 +120,7 @@ class ControlStep:
         if self.guard is None:
             self.timing_s = (t1 - t0, 0.0)
             return Command(np.asarray(motors, np.float64), Source.POLICY, action, d)
-        box_lo, box_hi = (obs, obs) if lo is None else (lo, hi)
+        box_lo, box_hi = (obs, obs) if box is None else box()
         command, verdict = self.guard.apply(d, obs, box_lo, box_hi, state)
         self.timing_s = (t1 - t0, time.perf_counter() - t1)
         if pol.discrete:

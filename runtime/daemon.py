@@ -40,7 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aquashield.core.config import bounded, build, load, read_table
+from aquashield.core.config import bounded
+from aquashield.core.config import load as load_config
 from aquashield.core.contract import (
     BRAKE_POWERS,
     N_OBS,
@@ -134,9 +135,7 @@ class RuntimeConfig:
     def load(path: str | Path | None, **overrides) -> RuntimeConfig:
         """The settings of the TOML/JSON file ``path`` (None: the defaults), with ``overrides``
         (keyword = value; None leaves a key alone); ConfigError naming a bad key."""
-        data = read_table(path, "runtime config") if path is not None else {}
-        data.update({k: v for k, v in overrides.items() if v is not None})
-        return build(RuntimeConfig, data, str(path) if path is not None else "")
+        return load_config(RuntimeConfig, path, "runtime config", overrides=overrides)
 
     def leg_brake(self) -> LegBrake:
         """The leg brake these settings describe."""
@@ -161,7 +160,7 @@ class Mission:
 
 def load_mission(path: str | Path) -> list[tuple[float, float]]:
     """The targets of a mission file (:class:`Mission`); ConfigError naming a bad entry."""
-    return list(load(Mission, path, "mission").targets)
+    return list(load_config(Mission, path, "mission").targets)
 
 
 @dataclass
@@ -261,9 +260,7 @@ class Daemon:
         self.guard = None
         if shield is not None:
             index = load_index(shield, self.policy.sha256)
-            self.guard = ShieldGuard(index, self.policy.discrete, motor_range=self.policy.motor_range or (-1.0, 1.0),
-                                     motor_table=self.policy.motor_table, repair=cfg.shield_repair,
-                                     continuous_repair=cfg.shield_repair_continuous)
+            self.guard = ShieldGuard.for_policy(index, self.policy, cfg.shield_repair, cfg.shield_repair_continuous)
         key = load_signing_key(signing_key) if signing_key is not None else None
         self.log_dir = Path(log_dir) if log_dir is not None else None
         if self.log_dir is not None:
@@ -507,11 +504,9 @@ class Daemon:
         obs = build_observation(self.lidar[None, :N_RAYS], self.lidar_range, d, b, self.distance_max,
                                 out=self._obs)[0]
         self._judge_leg(self.targets[self.target_i], float(b[0]), float(x[2]))
-        lo = hi = None
-        if self.guard is not None and not self.control.braking(float(x[2])):
-            lo, hi = observation_box(obs, self.est, (tn, te), self.distance_max, self.cfg.lidar_halfwidth)
         t2 = time.perf_counter()
-        cmd = self.control(obs, float(x[2]), lo, hi)
+        cmd = self.control(obs, float(x[2]), lambda: observation_box(obs, self.est, (tn, te), self.distance_max,
+                                                                      self.cfg.lidar_halfwidth))
         pos = [round(float(x[0]), 2), round(float(x[1]), 2)]
         if cmd.braking:
             self.stats.brake_cycles += 1

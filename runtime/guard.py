@@ -101,6 +101,14 @@ class ShieldGuard:
                 raise ValueError(f"{index.path}: property {t.property} is over {t.n_outputs} actions, the action "
                                  f"table has {len(self.motor_table)} rows; was the index built for this policy?")
 
+    @classmethod
+    def for_policy(cls, index: ShieldIndex, policy, repair: Repair | str = Repair.NEAREST,
+                   continuous_repair: ContinuousRepair | str = ContinuousRepair.AHEAD) -> ShieldGuard:
+        """The guard of ``policy`` (a :class:`~aquashield.runtime.policy.Policy`): its action space,
+        motor range and action table."""
+        return cls(index, policy.discrete, motor_range=policy.motor_range or (-1.0, 1.0),
+                   motor_table=policy.motor_table, repair=repair, continuous_repair=continuous_repair)
+
     def in_force(self, obs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list:
         """Trees whose precondition can hold somewhere in the uncertainty box [``lo``, ``hi``] of
         ``obs`` (the box meets one of the property's input boxes) and whose leaves there are not

@@ -143,24 +143,20 @@ def collision_anatomy(policy: str | Path, scenario="test", episodes: int = 300, 
     collision; returns the outcome counts and the collisions (:class:`Collision`)."""
     from tqdm import tqdm
 
-    from aquashield.core.contract import ActionMode
     from aquashield.core.index import load_index
     from aquashield.runtime.control import ControlStep
     from aquashield.runtime.guard import ShieldGuard
     from aquashield.runtime.policy import Policy
-    from aquashield.sim_fmu.env import AquaticNavEnv
-    from aquashield.sim_fmu.evaluate import fly_episode
+    from aquashield.sim_fmu.evaluate import fly_episode, policy_env
 
     pol = Policy(policy)
     index_path = Path(shield) if shield is not None else Path(policy).with_suffix(".shield")
     index = load_index(index_path, pol.sha256) if index_path.is_file() else None
     guard = None
     if shield is not None:
-        guard = ShieldGuard(index, pol.discrete, motor_range=pol.motor_range or (-1.0, 1.0),
-                            motor_table=pol.motor_table)
+        guard = ShieldGuard.for_policy(index, pol)
     step = ControlStep(pol, guard)
-    env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
-                        motor_table=pol.motor_table, leg_brake=leg_brake)
+    env = policy_env(pol, scenario, leg_brake)
     task, sc = env.task, env.scenario
     range_m, dmax = sc.sensors.lidar_range_m, sc.distance_normaliser_m
     keep = max(1, round(window_s / CONTROL_PERIOD_S))
@@ -195,11 +191,9 @@ def _step(k: int, task, obs: np.ndarray, range_m: float, dmax: float, yaw_rate_d
           motors, braking: bool, index) -> Step:
     x = obs.astype(float)
     in_force = ()
-    if index is not None:
+    if index is not None:  # a recurrent policy's properties are over (observation, state): not judged here
         pt = x.tolist()
-        in_force = tuple(t.property for t in index.trees
-                         if len(t.roots[0][0]) == len(pt)
-                         and any(all(lo[i] <= pt[i] <= hi[i] for i in range(len(pt))) for lo, hi in t.roots))
+        in_force = tuple(t.property for t in index.trees if len(t.roots[0][0]) == len(pt) and t.contains(pt))
     return Step(k * CONTROL_PERIOD_S, float(task._north[0]), float(task._east[0]), float(task._heading[0]),
                 float(task._surge[0]), yaw_rate_dps, tuple(float(v) * range_m for v in x[:N_RAYS]),
                 float(x[N_RAYS]) * dmax, float(x[N_RAYS + 1]) * 180.0, (float(motors[0]), float(motors[1])),

@@ -51,20 +51,16 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
     ``progress`` shows a progress bar over the episodes."""
     from tqdm import tqdm
 
-    from aquashield.core.contract import ActionMode
     from aquashield.core.index import load_index
     from aquashield.runtime.control import ControlStep
     from aquashield.runtime.guard import ShieldGuard
     from aquashield.runtime.policy import Policy
-    from aquashield.sim_fmu.env import AquaticNavEnv
 
     pol = Policy(policy)
     guard = None
     if shield is not None:
-        guard = ShieldGuard(load_index(shield, pol.sha256), pol.discrete, motor_range=pol.motor_range or (-1.0, 1.0),
-                            motor_table=pol.motor_table, repair=repair, continuous_repair=continuous_repair)
-    env = AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
-                        motor_table=pol.motor_table, leg_brake=leg_brake)
+        guard = ShieldGuard.for_policy(load_index(shield, pol.sha256), pol, repair, continuous_repair)
+    env = policy_env(pol, scenario, leg_brake)
     free, shielded = ControlStep(pol), ControlStep(pol, guard)  # the env flies the leg brake
     out: Counter = Counter()
     paired: Counter = Counter()
@@ -98,6 +94,16 @@ def evaluate_policy(policy: str | Path, scenario: str | Path | Scenario = "test"
                    "shield_prevented_collisions": out["shield_prevented_collisions"],
                    "unshielded_paired": {k: paired[k] for k in ("reached", "collisions", "timeouts")}}
     return result
+
+
+def policy_env(pol, scenario, leg_brake: LegBrake | None):
+    """The environment a :class:`~aquashield.runtime.policy.Policy` flies: its action space and its
+    own action table, with the leg brake ``leg_brake``."""
+    from aquashield.core.contract import ActionMode
+    from aquashield.sim_fmu.env import AquaticNavEnv
+
+    return AquaticNavEnv(scenario, action_mode=ActionMode.DISCRETE if pol.discrete else ActionMode.CONTINUOUS,
+                         motor_table=pol.motor_table, leg_brake=leg_brake)
 
 
 def fly_episode(env, step, obs: np.ndarray, braking: bool, out: Counter, on_step=None) -> tuple[str, int | None]:
