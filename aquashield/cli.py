@@ -198,6 +198,7 @@ def _cmd_reshield(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from aquashield.core.contract import LEG_BRAKE
+    from aquashield.runtime.lookahead import LookaheadConfig
     from aquashield.sim_fmu.evaluate import evaluate_policy
 
     if args.shield:  # a wrong or damaged index is refused before the unshielded run, not after it
@@ -205,17 +206,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         from aquashield.runtime.policy import Policy
 
         load_index(args.shield, Policy(args.policy).sha256)
-    runs = [("unshielded", None)] + ([("shielded", args.shield)] if args.shield else [])
-    for label, shield in runs:
-        r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed, shield=shield,
-                            progress=sys.stderr.isatty(), repair=args.shield_repair,
-                            continuous_repair=args.shield_repair_continuous,
-                            leg_brake=None if args.no_leg_brake else LEG_BRAKE)
+    lookahead = None if args.no_lookahead else LookaheadConfig()
+    shielding = bool(args.shield) or args.lookahead
+    runs = [("unshielded", False)] + ([("shielded", True)] if shielding else [])
+    for label, shielded in runs:
+        r = evaluate_policy(args.policy, args.scenario, args.episodes, args.seed,
+                            shield=args.shield if shielded else None, progress=sys.stderr.isatty(),
+                            repair=args.shield_repair, continuous_repair=args.shield_repair_continuous,
+                            leg_brake=None if args.no_leg_brake else LEG_BRAKE,
+                            lookahead=lookahead if shielded else None)
         line = (f"{label:>10}: {r['reached']}/{r['episodes']} targets ({100 * r['success_rate']:.1f} %), "
                 f"{r['collisions']} collisions, {r['timeouts']} time-outs, {r['brake_steps']} leg-brake steps")
-        if shield:
-            p = r["unshielded_paired"]
-            line += (f"; {r['interventions']} interventions in {r['decisions']} decisions, "
+        if shielded:
+            p, lay = r["unshielded_paired"], r["interventions_by_layer"]
+            line += (f"; {r['interventions']} interventions in {r['decisions']} decisions (properties "
+                     f"{lay['properties']}, lookahead {lay['lookahead']}, stop {lay['stop']}), "
                      f"{r['collisions_after_intervention']} collisions within 3 s of one; the same starts "
                      f"unshielded: {p['reached']} targets, {p['collisions']} collisions; collisions the shield "
                      f"caused {r['shield_caused_collisions']}, prevented {r['shield_prevented_collisions']}")
@@ -258,8 +263,21 @@ def _cmd_bench_collisions(args: argparse.Namespace) -> int:
     from aquashield.bench.collisions import as_json, run, table
 
     result = run([Path(p) for p in args.policies], tuple(s.strip() for s in args.scenarios.split(",") if s.strip()),
-                 args.episodes, args.seeds, args.shield, progress=sys.stderr.isatty())
+                 args.episodes, args.seeds, args.shield, progress=sys.stderr.isatty(), lookahead=args.lookahead)
     print(as_json(result, args.windows) if args.json else table(result))
+    return 0
+
+
+def _cmd_bench_shield(args: argparse.Namespace) -> int:
+    from aquashield.bench.shield import as_json, run, table
+
+    scenarios = {}
+    for sc in (s.strip() for s in args.scenarios.split(",") if s.strip()):
+        scenarios[sc] = args.varied_seeds if sc == "varied" else args.test_seeds
+    result = run([Path(p) for p in args.policies], scenarios, args.episodes,
+                 tuple(x.strip() for x in args.layers.split(",") if x.strip()), jobs=args.jobs,
+                 progress=sys.stderr.isatty())
+    print(as_json(result) if args.json else table(result))
     return 0
 
 
@@ -431,9 +449,24 @@ def _add_bench(sub) -> None:
     bc.add_argument("--episodes", type=_positive_int, default=300, help="episodes per seed (default: 300)")
     bc.add_argument("--seeds", type=seed_list, default=(0,), help="comma-separated seeds (default: 0)")
     bc.add_argument("--shield", action="store_true", help="fly behind each policy's shield index")
+    bc.add_argument("--lookahead", action="store_true", help="fly behind the shield's lookahead layer")
     bc.add_argument("--json", action="store_true", help="print one JSON object")
     bc.add_argument("--windows", action="store_true", help="with --json: each collision's 3 s window, step by step")
     bc.set_defaults(func=_cmd_bench_collisions)
+    bs = bsub.add_parser("shield", help="paired flights: each episode unshielded and shielded from the same "
+                                        "snapshot; collisions caused and prevented, interventions by layer")
+    bs.add_argument("policies", nargs="+", help="ONNX policies (their index beside each, .shield, where there is one)")
+    bs.add_argument("--scenarios", default="test,varied", help="comma-separated scenarios (default: test,varied)")
+    bs.add_argument("--episodes", type=_positive_int, default=100, help="paired episodes per seed (default: 100)")
+    bs.add_argument("--test-seeds", type=seed_list, default=tuple(range(12)),
+                    help="seeds of every scenario but varied (default: 0-11)")
+    bs.add_argument("--varied-seeds", type=seed_list, default=tuple(range(100, 114)),
+                    help="seeds of the varied scenario (default: 100-113)")
+    bs.add_argument("--layers", default="properties,lookahead",
+                    help="the shield's layers to fly, comma-separated (default: properties,lookahead)")
+    bs.add_argument("--jobs", type=_positive_int, default=1, help="worker processes (default: 1)")
+    bs.add_argument("--json", action="store_true", help="print one JSON object")
+    bs.set_defaults(func=_cmd_bench_shield)
     bi = bsub.add_parser("index", help="shield index query latency on a 1M-leaf index")
     bi.add_argument("--queries", type=_positive_int, default=20000, help="queries of each kind (default: 20000)")
     bi.set_defaults(func=_cmd_bench_index)
@@ -549,7 +582,8 @@ def _add_evaluate(sub) -> None:
                                     "unshielded from the same snapshot, so that the collisions the shield caused and "
                                     "prevented are counted pair by pair.")
     ev.add_argument("--policy", required=True, help="policy ONNX file")
-    ev.add_argument("--shield", default=None, help="its shield index: also fly the episodes shielded")
+    ev.add_argument("--shield", default=None, help="its shield index: also fly the episodes shielded (the "
+                    "properties and the lookahead layer)")
     ev.add_argument("--scenario", default="test", help="scenario name or TOML (default: test, the unseen one)")
     ev.add_argument("--episodes", type=_positive_int, default=300, help="episodes (default: 300)")
     ev.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes (default: 0)")
@@ -563,6 +597,10 @@ def _add_evaluate(sub) -> None:
                     help="how the shield replaces a continuous policy's forbidden command: ahead, the nearest "
                          "obeying command moved ahead on both motors to the policy's forward power (the runtime's "
                          "default); nearest, the nearest obeying command alone")
+    ev.add_argument("--lookahead", action="store_true",
+                    help="fly the shield's lookahead layer even without --shield (the properties need the index)")
+    ev.add_argument("--no-lookahead", action="store_true",
+                    help="fly the shield's properties alone, without its lookahead layer")
     ev.add_argument("--no-leg-brake", action="store_true",
                     help="fly without the vehicle's brake before a new target more than 60 degrees off the bow "
                          "(the runtime's leg_brake_angle_deg; on by default, as the daemon flies)")

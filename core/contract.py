@@ -147,6 +147,15 @@ def check_motor_table(table) -> np.ndarray:
 BRAKE_POWERS = (-1.0, -1.0)
 """(left, right) motor power of the leg brake: both motors full astern."""
 
+STOP_SPEED_MPS = 0.1
+"""The shield's stop holds both motors full astern until the forward speed is this low."""
+
+
+def stop_powers(surge_mps: float, stop_speed_mps: float = STOP_SPEED_MPS) -> tuple[float, float]:
+    """(left, right) motor power of the shield's stop at forward speed ``surge_mps``: full astern
+    while the boat still makes way ahead, then both motors at zero (hold)."""
+    return BRAKE_POWERS if surge_mps > stop_speed_mps else (0.0, 0.0)
+
 
 @dataclass(frozen=True)
 class LegBrake:

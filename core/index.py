@@ -154,6 +154,10 @@ class IndexTree:
                         k = c
         return {Label(v) for v in out}
 
+    def box_meets(self, lo, hi) -> bool:
+        """Whether the closed box [lo, hi] meets one of the property's input boxes."""
+        return any(all(map(le, rlo, hi)) and all(map(le, lo, rhi)) for rlo, rhi in self.roots)
+
     def box_touches_bad(self, lo, hi) -> bool:
         """Whether the closed box [lo, hi] meets any violated or unknown leaf."""
         dim, left, value, bad = self.dim, self.left, self.value, self.bad

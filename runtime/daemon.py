@@ -35,6 +35,7 @@ import os
 import signal
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -54,10 +55,11 @@ from aquashield.core.contract import (
 from aquashield.core.files import write_atomic
 from aquashield.core.geodesy import geodetic_to_ned
 from aquashield.core.mavlink import load_signing_key, mavlink, whole_number
-from aquashield.runtime.control import ControlStep
+from aquashield.runtime.control import ControlStep, Source
 from aquashield.runtime.estimator import EstimatorConfig, StateEstimator, observation_box
 from aquashield.runtime.guard import ContinuousRepair, Repair, ShieldGuard
 from aquashield.runtime.link import RuntimeLink
+from aquashield.runtime.lookahead import Lookahead, LookaheadConfig, Vehicle
 from aquashield.runtime.policy import Policy
 
 MANUAL, HOLD = 0, 4
@@ -125,6 +127,9 @@ class RuntimeConfig:
     check_pairing: bool = True
     """Read MAV_GCS_SYSID at start-up and refuse to drive when it is not ``sysid``."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    lookahead: LookaheadConfig = field(default_factory=LookaheadConfig)
+    """The shield's lookahead layer (:class:`aquashield.runtime.lookahead.LookaheadConfig`); it
+    flies with the shield's index, and ``enabled = false`` leaves the properties alone."""
 
     def __post_init__(self) -> None:
         if not self.pwm_min < self.pwm_trim < self.pwm_max:
@@ -176,8 +181,17 @@ class Stats:
     brake_cycles: int = 0
     """Cycles spent braking (no policy decision in them)."""
     failsafe_events: list = field(default_factory=list)
+    layers: Counter = field(default_factory=Counter)
+    """The shield's interventions by layer (properties, lookahead, stop)."""
+    coverage: Counter = field(default_factory=Counter)
+    """Shielded control cycles by the certificate's coverage of their uncertainty box
+    (:class:`aquashield.runtime.guard.Coverage`: outside, proven, open)."""
     latency_ms: list = field(default_factory=list)
     """Per control cycle: (total, filter, policy, shield, io) in ms."""
+
+
+def _finite_or_none(v: float) -> float | None:
+    return round(v, 3) if math.isfinite(v) else None
 
 
 class DecisionLog:
@@ -273,7 +287,8 @@ class Daemon:
         self.stats = Stats()
         self.targets: list[tuple[int, float, float]] = []  # (seq, lat, lon)
         self.target_i = 0
-        self.control = ControlStep(self.policy, self.guard, self.leg_brake)
+        look = Lookahead(cfg.lookahead) if self.guard is not None and cfg.lookahead.enabled else None
+        self.control = ControlStep(self.policy, self.guard, self.leg_brake, look)
         self._leg: tuple[int, float, float] | None = None  # the target whose leg the control step has judged
         self.vehicle = VehicleLink(paired=None if cfg.check_pairing else True)
         self.seen = SensorClock()
@@ -505,8 +520,14 @@ class Daemon:
                                 out=self._obs)[0]
         self._judge_leg(self.targets[self.target_i], float(b[0]), float(x[2]))
         t2 = time.perf_counter()
+        vehicle = None
+        if self.control.lookahead is not None:
+            hull, (ml, mr) = self.control.lookahead.hull, self.control.last_motors
+            state = (float(x[0]), float(x[1]), float(x[3]), float(x[2]), 0.0, float(x[4]),
+                     hull.prop_command(float(ml)), hull.prop_command(float(mr)))  # sway: not estimated
+            vehicle = Vehicle(t, state, self.lidar[:N_RAYS], self.lidar_range)
         cmd = self.control(obs, float(x[2]), lambda: observation_box(obs, self.est, (tn, te), self.distance_max,
-                                                                      self.cfg.lidar_halfwidth))
+                                                                      self.cfg.lidar_halfwidth), vehicle)
         pos = [round(float(x[0]), 2), round(float(x[1]), 2)]
         if cmd.braking:
             self.stats.brake_cycles += 1
@@ -514,7 +535,10 @@ class Daemon:
             return self._log(record, cmd.motors)
         if cmd.replaced:
             self.stats.interventions += 1
-            self.log(f"shield: {cmd.verdict.reason}")
+            self.stats.layers[cmd.source.value] += 1
+            self.log(f"shield ({cmd.source.value}): {self._reason(cmd)}")
+        if cmd.verdict is not None:
+            self.stats.coverage[cmd.verdict.coverage.value] += 1
         t4 = time.perf_counter()
         self._send_motors(cmd.motors)
         t5 = time.perf_counter()
@@ -528,10 +552,25 @@ class Daemon:
         record.update(state="control", target=seq, pos=pos, obs=[round(float(v), 4) for v in obs],
                       action=cmd.action if self.policy.discrete else None,
                       motors=[round(float(v), 4) for v in cmd.motors],
-                      shield=None if verdict is None else {"in_force": verdict.in_force, "replaced": verdict.replaced},
+                      layer=cmd.source.value,
+                      shield=None if verdict is None else {"in_force": verdict.in_force, "replaced": verdict.replaced,
+                                                           "coverage": verdict.coverage.value},
+                      lookahead=None if cmd.look is None else {
+                          "clear": cmd.look.clear, "clearance_m": _finite_or_none(cmd.look.clearance_m),
+                          "unknown": cmd.look.unknown},
                       latency_ms=round(total, 3))
         self.decisions.write(record)
         return record
+
+    @staticmethod
+    def _reason(cmd) -> str:
+        if cmd.source is Source.PROPERTIES or (cmd.source is Source.STOP and cmd.verdict is not None
+                                                and cmd.verdict.blocked):
+            return cmd.verdict.reason
+        look = cmd.look
+        why = "into water not seen free" if look.unknown else f"closer than the margin at {look.contact_s:.1f} s"
+        return (f"motors {np.round(cmd.decision.motors, 3).tolist()} would take the hull {why}; "
+                f"took {np.round(cmd.motors, 3).tolist()}")
 
     def _log(self, record: dict, motors: np.ndarray) -> dict:
         """Sends ``motors`` and writes ``record``: the end of a cycle that took no policy decision."""

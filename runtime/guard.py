@@ -41,13 +41,39 @@ import numpy as np
 from aquashield.core.index import ShieldIndex
 
 
+class Coverage(StrEnum):
+    """What the index says of a cycle's uncertainty box: the certificate's coverage."""
+
+    OUTSIDE = "outside"
+    """The box meets no property's input box: no property speaks of this observation."""
+    PROVEN = "proven"
+    """The box meets some property's input box, and every leaf it meets there is proven safe."""
+    OPEN = "open"
+    """The box meets a violated or unknown leaf of some property: that property is in force."""
+
+
 @dataclass
 class Verdict:
     in_force: list[str] = field(default_factory=list)
     """Properties whose precondition holds and whose region is violated or unknown."""
+    coverage: Coverage = Coverage.OUTSIDE
+    """Whether the uncertainty box lay inside proven leaves (:class:`Coverage`)."""
     replaced: bool = False
     """Whether the action was changed."""
     reason: str = ""
+    blocked: bool = False
+    """Whether every action (every motor command) breaks a property in force: the control step
+    then stops the boat (:func:`~aquashield.core.contract.stop_powers`)."""
+    forbidden: frozenset[int] = frozenset()
+    """A discrete policy's actions that the properties in force forbid."""
+    clauses: list = field(default_factory=list, repr=False)
+    """A continuous policy's violation clauses of the properties in force."""
+
+    def allows(self, command: int | np.ndarray) -> bool:
+        """Whether the properties in force allow ``command`` (an action index or motor powers)."""
+        if isinstance(command, int | np.integer):
+            return int(command) not in self.forbidden
+        return not self.clauses or not violates(self.clauses, np.asarray(command, float))
 
 
 class Repair(StrEnum):
@@ -130,23 +156,28 @@ class ShieldGuard:
         at ``obs``, whose uncertainty box is [lo, hi]; a recurrent policy's ``state`` (known
         exactly) extends all three. The action index for a discrete policy, the motor powers
         for a continuous one; the check and any intervention are counted."""
-        trees = self.in_force(np.concatenate([obs, state]), np.concatenate([lo, state]), np.concatenate([hi, state]))
+        x, a, b = np.concatenate([obs, state]), np.concatenate([lo, state]), np.concatenate([hi, state])
+        trees = self.in_force(x, a, b)
         self.checks += 1
         if self.discrete:
             command, verdict = self.check_discrete(decision.q, decision.action, trees)
         else:
             command, verdict = self.check_continuous(decision.motors, trees)
-        self.interventions += verdict.replaced
+        if trees:
+            verdict.coverage = Coverage.OPEN
+        elif any(t.box_meets(a.tolist(), b.tolist()) for t in self.index.trees):
+            verdict.coverage = Coverage.PROVEN
+        self.interventions += verdict.replaced or verdict.blocked
         return command, verdict
 
     def check_discrete(self, q: np.ndarray, action: int, trees: list) -> tuple[int, Verdict]:
-        v = Verdict([t.property for t in trees])
-        forbidden = set().union(*(set(t.forbidden_actions) for t in trees)) if trees else set()
+        forbidden = frozenset().union(*(t.forbidden_actions for t in trees)) if trees else frozenset()
+        v = Verdict([t.property for t in trees], forbidden=forbidden)
         if action not in forbidden:
             return action, v
         allowed = [a for a in range(len(q)) if a not in forbidden]
-        if not allowed:  # the properties contradict each other here: keep the policy's choice, say so
-            v.reason = "every action is forbidden by " + ", ".join(v.in_force)
+        if not allowed:  # no action obeys every property in force: the control step stops
+            v.blocked, v.reason = True, "every action is forbidden by " + ", ".join(v.in_force) + "; stop"
             return action, v
         if self.repair == "nearest":  # the table's rows match the index's actions (checked at construction)
             best = nearest_allowed(action, q, allowed, self.motor_table)
@@ -156,13 +187,13 @@ class ShieldGuard:
         return best, v
 
     def check_continuous(self, motors: np.ndarray, trees: list) -> tuple[np.ndarray, Verdict]:
-        v = Verdict([t.property for t in trees])
         clauses = [c for t in trees for c in t.clauses]
+        v = Verdict([t.property for t in trees], clauses=clauses)
         if not clauses or not violates(clauses, motors):
             return motors, v
         best = repair_continuous(motors, clauses, self.motor_range, self.margin, self.continuous_repair)
         if best is None:
-            v.reason = "no motor command satisfies " + ", ".join(v.in_force)
+            v.blocked, v.reason = True, "no motor command satisfies " + ", ".join(v.in_force) + "; stop"
             return motors, v
         v.replaced = True
         v.reason = (f"motors {np.round(motors, 3).tolist()} break {', '.join(v.in_force)}; "

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from aquashield.core.contract import CONTROL_PERIOD_S, LEG_BRAKE, N_RAYS, RAY_ANGLES_DEG, LegBrake
+from aquashield.runtime.lookahead import LookaheadConfig
 
 FRONT_HALF_ANGLE_DEG = 26.0
 """Rays within this angle of the bow are the front rays (rays 5 to 9)."""
@@ -39,6 +40,8 @@ TURN_RATE_DEG_S = 8.0
 """Turning: the mean |yaw rate| over the last second exceeded this."""
 RECENT_S = 1.0
 """Backing, pivoting, turning are judged over the last second before the contact."""
+REMEMBERED_WITHIN_M = 0.3
+"""An echo this close to the hull at the contact counts as the obstacle seen by the lookahead."""
 FRONT_SECTOR_DEG = 45.0
 STERN_SECTOR_DEG = 135.0
 """Contact ahead within 45 degrees of the bow, astern beyond 135, beside in between."""
@@ -95,6 +98,9 @@ class Collision:
     properties: tuple[str, ...]
     """Properties whose precondition held at some step of the window."""
     window: list[Step] = field(repr=False)
+    remembered: bool | None = None
+    """With the lookahead layer: whether an echo it remembered lay within
+    ``REMEMBERED_WITHIN_M`` of the hull at the contact (the obstacle had been seen); None without."""
 
     def as_json(self) -> dict:
         d = asdict(self)
@@ -138,14 +144,17 @@ def contact_bearing_deg(scenario, layout: tuple[int, int], north_m: float, east_
 
 def collision_anatomy(policy: str | Path, scenario="test", episodes: int = 300, seed: int = 0,
                       shield: str | Path | None = None, window_s: float = 3.0,
-                      leg_brake: LegBrake | None = LEG_BRAKE, progress: bool = False) -> dict:
-    """Flies ``episodes`` episodes (unshielded, or behind ``shield``) and describes every
-    collision; returns the outcome counts and the collisions (:class:`Collision`)."""
+                      leg_brake: LegBrake | None = LEG_BRAKE, progress: bool = False,
+                      lookahead: LookaheadConfig | None = None) -> dict:
+    """Flies ``episodes`` episodes (unshielded, or behind ``shield`` and/or the ``lookahead``
+    layer, as :func:`~aquashield.sim_fmu.evaluate.evaluate_policy` flies them) and describes
+    every collision; returns the outcome counts and the collisions (:class:`Collision`)."""
     from tqdm import tqdm
 
     from aquashield.core.index import load_index
     from aquashield.runtime.control import ControlStep
     from aquashield.runtime.guard import ShieldGuard
+    from aquashield.runtime.lookahead import Lookahead
     from aquashield.runtime.policy import Policy
     from aquashield.sim_fmu.evaluate import fly_episode, policy_env
 
@@ -155,7 +164,8 @@ def collision_anatomy(policy: str | Path, scenario="test", episodes: int = 300, 
     guard = None
     if shield is not None:
         guard = ShieldGuard.for_policy(index, pol)
-    step = ControlStep(pol, guard)
+    look = None if lookahead is None or not lookahead.enabled else Lookahead(lookahead)
+    step = ControlStep(pol, guard, lookahead=look)
     env = policy_env(pol, scenario, leg_brake)
     task, sc = env.task, env.scenario
     range_m, dmax = sc.sensors.lidar_range_m, sc.distance_normaliser_m
@@ -165,6 +175,8 @@ def collision_anatomy(policy: str | Path, scenario="test", episodes: int = 300, 
     try:
         obs, info = env.reset(seed=seed)
         for ep in tqdm(range(episodes), desc=f"anatomy {Path(policy).name} on {sc.name}", disable=not progress):
+            if look is not None and not info["kept_pose"]:
+                look.clear()
             window: deque = deque(maxlen=keep)
             state = {"k": 0, "heading": float(task._heading[0])}
 
@@ -178,12 +190,13 @@ def collision_anatomy(policy: str | Path, scenario="test", episodes: int = 300, 
             outcome, _ = fly_episode(env, step, obs, info["braking"], Counter(), on_step=record)
             outcomes[outcome] += 1
             if outcome == "collisions":
-                collisions.append(_describe(sc, task, list(window), state["k"], seed, ep))
+                collisions.append(_describe(sc, task, list(window), state["k"], seed, ep, look))
             obs, info = env.reset()
     finally:
         env.close()
     return {"policy": str(policy), "scenario": sc.name, "seed": seed, "episodes": episodes,
-            "shielded": shield is not None, **{k: outcomes[k] for k in ("reached", "collisions", "timeouts")},
+            "shielded": shield is not None, "lookahead": look is not None,
+            **{k: outcomes[k] for k in ("reached", "collisions", "timeouts")},
             "collisions_described": collisions}
 
 
@@ -200,7 +213,7 @@ def _step(k: int, task, obs: np.ndarray, range_m: float, dmax: float, yaw_rate_d
                 bool(braking), in_force)
 
 
-def _describe(sc, task, window: list[Step], k_end: int, seed: int, episode: int) -> Collision:
+def _describe(sc, task, window: list[Step], k_end: int, seed: int, episode: int, look) -> Collision:
     t_end = k_end * CONTROL_PERIOD_S
     window = [Step(**{**asdict(s), "t_s": round(s.t_s - t_end, 6)}) for s in window]
     layout = tuple(int(v) for v in task.layouts[0])
@@ -208,7 +221,12 @@ def _describe(sc, task, window: list[Step], k_end: int, seed: int, episode: int)
     contact, mode = classify(window, bearing)
     front = min((min(s.lidar_m[i] for i in _FRONT_RAYS) for s in window), default=float("nan"))
     props = tuple(sorted({p for s in window for p in s.in_force}))
-    return Collision(sc.name, seed, episode, contact, bearing, mode, float(task._surge[0]), front, props, window)
+    remembered = None
+    if look is not None:
+        hull = (float(task._north[0]), float(task._east[0]), float(task._heading[0]), 0.0, 0.0, 0.0, 0.0, 0.0)
+        remembered = look.look(hull, (0.0, 0.0)).clearance_m <= REMEMBERED_WITHIN_M
+    return Collision(sc.name, seed, episode, contact, bearing, mode, float(task._surge[0]), front, props, window,
+                     remembered)
 
 
 def summary(results: list[dict]) -> dict:
@@ -219,4 +237,5 @@ def summary(results: list[dict]) -> dict:
             "by_mode": {m.value: sum(c.mode is m for c in cols) for m in Mode},
             "by_contact": {s.value: sum(c.contact is s for c in cols) for s in Contact},
             "property_in_force": sum(bool(c.properties) for c in cols),
+            "remembered": sum(bool(c.remembered) for c in cols),
             "front_ray_within_3_5_m": sum(c.min_front_m < 3.5 for c in cols)}

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from aquashield.core.contract import CONTROL_PERIOD_S, N_OBS, OBS_HIGH, OBS_LOW, ActionMode, LegBrake
-from aquashield.sim_fmu.nav import NavTask
+from aquashield.sim_fmu.nav import VEHICLE_FIELDS, NavTask
 from aquashield.sim_fmu.scenario import Scenario, load_scenario
 
 
@@ -35,7 +35,8 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
     collision; both end the episode (``terminated``), the time limit truncates it.
     ``info`` carries ``is_success``, ``collision`` and ``distance_m``, and ``braking``: whether
     the next step brakes for a sharp leg (``leg_brake``, :class:`~aquashield.core.contract.LegBrake`;
-    off by default), ignoring its action.
+    off by default), ignoring its action; ``reset()``'s info also ``kept_pose``: whether the boat
+    kept its pose (and its obstacle layout) from the last episode.
 
     After a success the next ``reset()`` keeps the boat where it is and draws a new
     target (the paper's protocol), unless the scenario turns that off or a seed is given.
@@ -67,16 +68,36 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
         super().reset(seed=seed)
         restart = seed is not None or self._needs_restart
         self._needs_restart = False
-        if self._task.begin_episodes([0], [self.np_random], [restart]):
+        moved = self._task.begin_episodes([0], [self.np_random], [restart])
+        if moved:
             self._task.settle()
         else:
             self._task.refresh_observation()
         self._trail = [self.position_m]
         return self._task.obs[0].copy(), {"distance_m": float(self._task.prev_distance[0]),
-                                          "braking": bool(self._task.braking()[0])}
+                                          "braking": bool(self._task.braking()[0]), "kept_pose": not moved}
 
     def step(self, action: np.int64 | np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
-        r = self._task.step(np.asarray(action).reshape(1, -1 if self.action_mode is ActionMode.CONTINUOUS else 1))
+        return self._step(np.asarray(action).reshape(1, -1 if self.action_mode is ActionMode.CONTINUOUS else 1))
+
+    def step_motors(self, motors: np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """:meth:`step` with (left, right) motor powers in [-1, 1] in place of an action, in either
+        action mode (a shield's command that no discrete action gives)."""
+        return self._step(None, np.asarray(motors, np.float64).reshape(1, 2))
+
+    def vehicle_state(self) -> tuple[float, ...]:
+        """The boat's true (north, east, heading, surge, sway, yaw rate, left and right propeller
+        speed), as :mod:`aquashield.runtime.hull` orders them."""
+        o, out = self._task.fmu.out_index, self._task.fmu.outputs[0]
+        return tuple(float(out[o[k]]) for k in VEHICLE_FIELDS)
+
+    @property
+    def lidar_m(self) -> np.ndarray:
+        """The lidar's 15 ranges (m) at the last step."""
+        return self._task._lidar[0].copy()
+
+    def _step(self, action, powers=None):
+        r = self._task.step(action, powers=powers)
         self._trail.append(self.position_m)
         info = {"is_success": bool(r.is_success[0]), "collision": bool(r.collision[0]),
                 "distance_m": float(r.distance_m[0]), "braking": bool(self._task.braking()[0])}

@@ -31,7 +31,10 @@ from aquashield.core.contract import (
 from aquashield.sim_fmu.fmu import LIDAR_FIELDS, BatchFmu, ResetRequest
 from aquashield.sim_fmu.scenario import Scenario, StartMode, TargetMode
 
-TASK_FIELDS = (*LIDAR_FIELDS, "north", "east", "heading", "surgeSpeed", "clearance")
+VEHICLE_FIELDS = ("north", "east", "heading", "surgeSpeed", "swaySpeed", "yawRate", "leftPropSpeed",
+                  "rightPropSpeed")
+"""The boat's state as :mod:`aquashield.runtime.hull` orders it (for the shield's lookahead)."""
+TASK_FIELDS = (*LIDAR_FIELDS, *VEHICLE_FIELDS, "clearance")
 
 
 @dataclass
@@ -231,15 +234,21 @@ class NavTask:
         self.prev_distance[:] = d
 
     # ------------------------------------------------------------------- step
-    def step(self, action: np.ndarray, resetting: np.ndarray | None = None) -> StepResult:
+    def step(self, action: np.ndarray, resetting: np.ndarray | None = None,
+             powers: np.ndarray | None = None) -> StepResult:
         """Applies the actions, advances 0.1 s, and scores every boat.
 
         Boats flagged in ``resetting`` are starting a new episode in this step (NEXT_STEP
         autoreset): their action is ignored, they keep their previous motor commands, and
-        they report reward 0 and neither termination nor truncation. The returned arrays
-        are the task's buffers, overwritten by the next step.
+        they report reward 0 and neither termination nor truncation. ``powers`` ((N, 2) motor
+        powers in [-1, 1]), when given, replaces the actions' (a discrete boat's shield may
+        command what no action does: the stop). The returned arrays are the task's buffers,
+        overwritten by the next step.
         """
-        powers = motor_powers(action, self.action_mode, self.motor_table)
+        if powers is None:
+            powers = motor_powers(action, self.action_mode, self.motor_table)
+        else:
+            powers = motor_powers(powers, ActionMode.CONTINUOUS)
         if self.leg_brake is not None and (self.brakes.steps >= 0).any():
             brake = self.braking()
             powers[brake] = BRAKE_POWERS

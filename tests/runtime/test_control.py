@@ -43,7 +43,7 @@ def test_the_shield_replaces_a_forbidden_action_with_the_nearest_allowed_one(pol
     index = ShieldIndex(Path("x"), "", "symbolic", [_tree("rule", [], forbidden=(straight,), n_outputs=7)])
     guard = ShieldGuard(index, discrete=True, motor_table=policy.motor_table)
     cmd = ControlStep(policy, guard)(_obs(), surge_mps=1.0)
-    assert cmd.source is Source.SHIELD and cmd.replaced and cmd.action != straight
+    assert cmd.source is Source.PROPERTIES and cmd.replaced and cmd.action != straight
     assert cmd.verdict.in_force == ["rule"] and cmd.decision.action == straight
     assert np.array_equal(cmd.motors, policy.motor_table[cmd.action])
     assert guard.interventions == 1

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from aquashield.cli import main
-from aquashield.runtime.guard import ShieldGuard
+from aquashield.runtime.guard import ShieldGuard, Verdict
 from aquashield.sim_fmu.evaluate import evaluate_policy
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
@@ -20,8 +20,7 @@ def test_a_shielded_evaluation_flies_the_guard_s_command_and_counts_it(monkeypat
 
     def straight(self, q, action, trees):
         seen.append(action)
-        v = type("V", (), {"replaced": action != 3, "in_force": [], "reason": ""})()
-        return 3, v
+        return 3, Verdict([], replaced=action != 3)
 
     free = evaluate_policy(POLICIES / "discrete.onnx", "test", 3, 0)
     assert "interventions" not in free
@@ -37,7 +36,7 @@ def test_a_guard_that_never_intervenes_changes_nothing(monkeypatch):
     """Each shielded episode is flown from a restored snapshot of its unshielded twin: with a
     guard that passes every action, both runs and the plain evaluation are the same."""
     monkeypatch.setattr(ShieldGuard, "check_discrete",
-                        lambda self, q, action, trees: (action, type("V", (), {"replaced": False})()))
+                        lambda self, q, action, trees: (action, Verdict([])))
     free = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0)
     shielded = evaluate_policy(POLICIES / "discrete.onnx", "test", 6, 0, shield=POLICIES / "discrete.shield")
     counts = {k: free[k] for k in ("reached", "collisions", "timeouts")}
