@@ -294,7 +294,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = RuntimeConfig.load(args.config, sysid=args.sysid)
     s = run_daemon(args.mavlink, args.policy, args.shield, cfg, mission=args.mission, signing_key=args.signing_key,
                    log_dir=args.log_dir, lockstep=args.lockstep, duration_s=args.duration,
-                   max_cycles=args.max_cycles, exit_when_done=args.exit_when_done)
+                   max_cycles=args.max_cycles, exit_when_done=args.exit_when_done, lookahead=args.lookahead)
     return 0 if not s["failsafe_events"] or s["control_cycles"] else 1
 
 
@@ -676,7 +676,9 @@ def _add_run(sub) -> None:
                        "the vehicle's MAV_GCS_SYSID must equal --sysid for its RC overrides to be acted on.")
     r.add_argument("--mavlink", default="udpin:0.0.0.0:14550", help="pymavlink URL (default: udpin:0.0.0.0:14550)")
     r.add_argument("--policy", required=True, help="policy ONNX file (the training contract)")
-    r.add_argument("--shield", default=None, help="shield index of that policy (omit to run unshielded)")
+    r.add_argument("--shield", default=None, help="shield index of that policy: the shield's properties, and its "
+                   "lookahead layer (omit both to run unshielded)")
+    r.add_argument("--lookahead", action="store_true", help="fly the shield's lookahead layer without an index")
     r.add_argument("--mission", default=None, help="targets file (TOML/JSON: targets = [[lat, lon], ...]); "
                    "default: the vehicle's mission")
     r.add_argument("--config", default=None, help="TOML with RuntimeConfig keys (ages, PWM table, ids, ...)")
@@ -699,7 +701,8 @@ def _add_demo(sub) -> None:
                        "summary, a trajectory plot, the logs and a report.")
     d.add_argument("--config", default=None, help="TOML/JSON with DemoConfig keys; the flags below override it")
     d.add_argument("--policy", default=None, help="discrete or continuous (the shipped trained policies), "
-                   "reference (hand-written), or an ONNX path (its index: the same name with .shield); "
+                   "teacher/discrete, baselines/ppo or baselines/rainbow (weak policies of the project's own "
+                   "training), reference (hand-written), or an ONNX path (its index: the same name with .shield); "
                    "default: discrete")
     d.add_argument("--scenario", default=None, help="scenario (default: test, unseen in training)")
     d.add_argument("--no-shield", action="store_true", help="the same mission without the shield, to compare")

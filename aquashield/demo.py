@@ -96,15 +96,18 @@ class DemoSummary:
                 f"{self.simulated_s:.0f} s simulated in {self.wall_clock_s:.1f} s wall; output in {self.out}/")
 
 
+_LAYER_STATES = {"properties": "properties replaced", "lookahead": "lookahead replaced", "stop": "shield stop"}
+"""The trajectory plot's state of a cycle whose command a shield layer chose."""
+
+
 def _resolve_policy(cfg: DemoConfig, out: Path) -> tuple[Path, Path | None, dict]:
-    if cfg.policy in ("discrete", "continuous"):
-        onnx_path = POLICIES / f"{cfg.policy}.onnx"
-        index = POLICIES / f"{cfg.policy}.shield"
-        prov_path = POLICIES / f"{cfg.policy}.provenance.json"
+    if cfg.policy in policies.NAMES:
+        onnx_path, index, prov_path = policies.model(cfg.policy), policies.index(cfg.policy), \
+            policies.provenance(cfg.policy)
         if not onnx_path.exists():
             raise DemoError(f"the shipped policy {onnx_path} is missing; restore it with git or pass --policy PATH")
         prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
-        return onnx_path, index if index.exists() else None, prov
+        return onnx_path, index, prov
     if cfg.policy == "reference":
         from aquashield.policies.reference import write_reference_policy
         from aquashield.sim_fmu.scenario import load_scenario
@@ -121,7 +124,8 @@ def _resolve_policy(cfg: DemoConfig, out: Path) -> tuple[Path, Path | None, dict
         return onnx_path, index if index.exists() else None, {"algorithm": "reference (hand-written)"}
     onnx_path = Path(cfg.policy)
     if not onnx_path.exists():
-        raise DemoError(f"--policy {cfg.policy}: no such file; use discrete, continuous, reference or an ONNX path")
+        raise DemoError(f"--policy {cfg.policy}: no such file; use {', '.join(policies.NAMES)}, reference or an "
+                        "ONNX path")
     index = onnx_path.with_suffix(".shield")
     return onnx_path, index if index.exists() else None, {}
 
@@ -247,9 +251,9 @@ def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dic
                 states.append("failsafe")
             continue
         pts.append((r["pos"][0] + off[0], r["pos"][1] + off[1]))
-        sh = r.get("shield")
-        states.append("leg brake" if r["state"] == "brake" else "shield replaced" if sh and sh["replaced"] else
-                      "shield in force" if sh and sh["in_force"] else "policy")
+        sh, layer = r.get("shield"), r.get("layer")
+        states.append("leg brake" if r["state"] == "brake" else _LAYER_STATES.get(layer) or
+                      ("shield in force" if sh and sh["in_force"] else "policy"))
     targets = mission_points(scenario, cfg.seed, cfg.targets)[1]
     reached = [i < summary.targets_reached for i in range(len(targets))]
     plot_shielded_path(out / "trajectory.png", scenario, np.asarray(pts) if pts else np.zeros((0, 2)), states,
@@ -273,8 +277,9 @@ def _plot_and_report(cfg: DemoConfig, out: Path, scenario, rt: dict, status: dic
     lines += [f"| simulated / wall-clock | {summary.simulated_s:.0f} s / {summary.wall_clock_s:.1f} s |", "",
               "![trajectory](trajectory.png)", "",
               "Path colours: policy's own action, shield in force (a property's precondition holds and its region "
-              "is violated or unknown), shield replaced the action, leg brake (both motors astern before a target "
-              "far off the bow, no policy decision), failsafe.", "",
+              "is violated or unknown), the shield's properties or its lookahead replaced the command, the "
+              "shield's stop, leg brake (both motors astern before a target far off the bow, no policy decision), "
+              "failsafe.", "",
               "## Policy", "", f"- file: `{policy_path}`", f"- shield index: `{index}`" if index else "- no index",
               *provenance_markdown(provenance), "",
               "## Files", "",
@@ -328,8 +333,9 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
     from aquashield.sim_fmu.scenario import load_scenario
 
     scenario = load_scenario(cfg.scenario)  # a bad scenario or policy is refused before anything is written
-    if cfg.policy not in ("discrete", "continuous", "reference") and not Path(cfg.policy).exists():
-        raise DemoError(f"--policy {cfg.policy}: no such file; use discrete, continuous, reference or an ONNX path")
+    if cfg.policy not in (*policies.NAMES, "reference") and not Path(cfg.policy).exists():
+        raise DemoError(f"--policy {cfg.policy}: no such file; use {', '.join(policies.NAMES)}, reference or an "
+                        "ONNX path")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     import shutil
@@ -363,6 +369,8 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
                "--max-cycles", str(round(cfg.max_minutes * 600))]
         if index is not None:
             cmd += ["--shield", str(index)]
+        if cfg.shield:
+            cmd += ["--lookahead"]
         daemon = subprocess.Popen(cmd, stdout=open(out / "runtime.out", "w"),  # noqa: SIM115
                                   stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 60 + cfg.max_minutes * 60
@@ -388,8 +396,8 @@ def run_demo(cfg: DemoConfig) -> DemoSummary:
     status = json.loads((out / "sitl_status.json").read_text())
     lat = rt.get("latency_ms", {}).get("total")
     summary = DemoSummary(
-        policy=cfg.policy if cfg.policy in ("discrete", "continuous", "reference") else str(policy_path),
-        scenario=scenario.name, shield=index is not None, targets=len(targets),
+        policy=cfg.policy if cfg.policy in (*policies.NAMES, "reference") else str(policy_path),
+        scenario=scenario.name, shield=cfg.shield, targets=len(targets),
         targets_reached=rt["targets_reached"], collisions=status["collisions"],
         shield_interventions=rt["interventions"], leg_brakes=rt["leg_brakes"], deadline_misses=rt["deadline_misses"],
         failsafe_cycles=rt["failsafe_cycles"], latency_p50_ms=lat["p50"] if lat else None,

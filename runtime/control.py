@@ -23,10 +23,11 @@ In order:
       uncertainty box is checked against the verifier's index, and a forbidden action is
       replaced; where every action is forbidden, the boat stops;
    b. the *lookahead* (:class:`~aquashield.runtime.lookahead.Lookahead`): the command is flown
-      ahead with the boat's model against the remembered obstacles, and one that is not clear
-      is replaced by the nearest clear command that the properties in force also allow (a
-      discrete policy's actions, or for a continuous policy the discrete action table's
-      commands), or by the stop when none is clear;
+      ahead with the boat's model against the remembered obstacles and the water seen free,
+      and one that is not clear is replaced by the nearest clear command that the properties
+      in force also allow: a discrete policy's own actions first, then the :data:`ESCAPES`
+      (for a continuous policy, the discrete action table's commands and the escapes); where
+      none is clear, the stop, unless another candidate keeps clear for longer;
 
 5. a discrete action becomes its motor powers through the policy's own action table.
 
@@ -69,6 +70,11 @@ class Source(Enum):
 
 
 SHIELD_LAYERS = (Source.PROPERTIES, Source.LOOKAHEAD, Source.STOP)
+
+ESCAPES = np.array([(-1.0, -1.0), (-1.0, 0.0), (0.0, -1.0), (0.0, 0.0)])
+"""Commands the lookahead may take beyond the policy's own (full astern, astern turns, motors
+off): the way out of a tight spot for a policy whose actions all go ahead; astern, the free
+space decides where the hull may go."""
 """The sources that mean the shield replaced the policy's command."""
 
 
@@ -118,10 +124,12 @@ class ControlStep:
         """Commands taken so far, by the part of the step that chose them."""
         self.last_motors = np.zeros(2)
         """The motor powers of the last command."""
-        table = policy.motor_table if policy.discrete else DISCRETE_MOTOR_TABLE
         lo, hi = policy.motor_range or (-1.0, 1.0)
-        self._candidates = np.unique(np.clip(np.asarray(table, np.float64), lo, hi), axis=0)
-        """A continuous policy's candidates for the lookahead's repair: the action table's commands."""
+        self._escapes = np.unique(np.clip(ESCAPES, lo, hi), axis=0)
+        table = np.vstack([DISCRETE_MOTOR_TABLE, ESCAPES])
+        self._candidates = np.unique(np.clip(table, lo, hi), axis=0)
+        """A continuous policy's candidates for the lookahead's repair: the action table's
+        commands and the escapes."""
 
     def new_target(self, bearing_rad: float) -> None:
         """A new target at ``bearing_rad`` off the bow: the recurrent state starts afresh and the
@@ -205,11 +213,14 @@ class ControlStep:
             options = [(a, table[a]) for a in range(len(table))
                        if a != action and (verdict is None or verdict.allows(a))]
             q = np.asarray(d.q, np.float64)
-            key = [(round(float(np.linalg.norm(m - motors)), 9), -float(q[a])) for a, m in options]
+            key = [(0, round(float(np.linalg.norm(m - motors)), 9), -float(q[a])) for a, m in options]
+            escapes = [(None, m) for m in self._escapes if not np.allclose(m, motors)]  # after the policy's own
+            options += escapes
+            key += [(1, round(float(np.linalg.norm(m - motors)), 9), 0.0) for _, m in escapes]
         else:
             options = [(None, m) for m in self._candidates
                        if not np.allclose(m, motors) and (verdict is None or verdict.allows(m))]
-            key = [(round(float(np.linalg.norm(m - motors)), 9), 0.0) for _, m in options]
+            key = [(0, round(float(np.linalg.norm(m - motors)), 9), 0.0) for _, m in options]
         state = vehicle.state
         stop = self.lookahead.look(state, None)
         latest, best = (stop.contact_s or np.inf), (Source.STOP, None, np.asarray(stop_powers(float(state[3]))))

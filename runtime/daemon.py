@@ -35,7 +35,6 @@ import os
 import signal
 import sys
 import time
-from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -129,7 +128,8 @@ class RuntimeConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     lookahead: LookaheadConfig = field(default_factory=LookaheadConfig)
     """The shield's lookahead layer (:class:`aquashield.runtime.lookahead.LookaheadConfig`); it
-    flies with the shield's index, and ``enabled = false`` leaves the properties alone."""
+    flies with the shield's index (``--shield``) or alone (``--lookahead``), and ``enabled =
+    false`` leaves the properties alone."""
 
     def __post_init__(self) -> None:
         if not self.pwm_min < self.pwm_trim < self.pwm_max:
@@ -181,9 +181,9 @@ class Stats:
     brake_cycles: int = 0
     """Cycles spent braking (no policy decision in them)."""
     failsafe_events: list = field(default_factory=list)
-    layers: Counter = field(default_factory=Counter)
+    layers: dict = field(default_factory=dict)
     """The shield's interventions by layer (properties, lookahead, stop)."""
-    coverage: Counter = field(default_factory=Counter)
+    coverage: dict = field(default_factory=dict)
     """Shielded control cycles by the certificate's coverage of their uncertainty box
     (:class:`aquashield.runtime.guard.Coverage`: outside, proven, open)."""
     latency_ms: list = field(default_factory=list)
@@ -261,7 +261,7 @@ class SensorClock:
 class Daemon:
     def __init__(self, mavlink_url: str, policy: str | Path, shield: str | Path | None, cfg: RuntimeConfig,
                  mission: str | Path | None = None, signing_key: str | Path | None = None,
-                 log_dir: str | Path | None = None, lockstep: bool = False):
+                 log_dir: str | Path | None = None, lockstep: bool = False, lookahead: bool = False):
         from aquashield.core.index import load_index
 
         self.mission_file = load_mission(mission) if mission is not None else None  # refused before any I/O
@@ -287,7 +287,8 @@ class Daemon:
         self.stats = Stats()
         self.targets: list[tuple[int, float, float]] = []  # (seq, lat, lon)
         self.target_i = 0
-        look = Lookahead(cfg.lookahead) if self.guard is not None and cfg.lookahead.enabled else None
+        shielded = self.guard is not None or lookahead  # the lookahead flies with the index, or alone when asked
+        look = Lookahead(cfg.lookahead) if shielded and cfg.lookahead.enabled else None
         self.control = ControlStep(self.policy, self.guard, self.leg_brake, look)
         self._leg: tuple[int, float, float] | None = None  # the target whose leg the control step has judged
         self.vehicle = VehicleLink(paired=None if cfg.check_pairing else True)
@@ -535,10 +536,11 @@ class Daemon:
             return self._log(record, cmd.motors)
         if cmd.replaced:
             self.stats.interventions += 1
-            self.stats.layers[cmd.source.value] += 1
+            self.stats.layers[cmd.source.value] = self.stats.layers.get(cmd.source.value, 0) + 1
             self.log(f"shield ({cmd.source.value}): {self._reason(cmd)}")
         if cmd.verdict is not None:
-            self.stats.coverage[cmd.verdict.coverage.value] += 1
+            cover = cmd.verdict.coverage.value
+            self.stats.coverage[cover] = self.stats.coverage.get(cover, 0) + 1
         t4 = time.perf_counter()
         self._send_motors(cmd.motors)
         t5 = time.perf_counter()

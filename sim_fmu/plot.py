@@ -131,8 +131,9 @@ def plot_layouts(path: str | Path, scenario: Scenario, layouts: Sequence[tuple[i
     return _save(fig, path)
 
 
-SHIELD_COLOURS = {"policy": "#2a9d8f", "shield in force": "#e9c46a", "shield replaced": "#d62828",
-                  "leg brake": "#7b2cbf", "failsafe": "#6c757d"}
+SHIELD_COLOURS = {"policy": "#2a9d8f", "shield in force": "#e9c46a", "properties replaced": "#f4a261",
+                  "lookahead replaced": "#d62828", "shield stop": "#000000", "leg brake": "#7b2cbf",
+                  "failsafe": "#6c757d"}
 """Path colours of :func:`plot_shielded_path` by cycle state."""
 
 
