@@ -118,3 +118,25 @@ def test_bench_collisions_prints_a_table_and_one_json_object(tmp_path):
     assert out.returncode == 0 and "| ref.onnx | test |" in out.stdout  # the policy's path from where it ran
     out = run("bench", "collisions", str(policy), "--shield")
     assert out.returncode == 2 and "has no index beside it" in out.stderr
+
+
+def test_bench_shield_flies_paired_episodes_and_counts_them_by_layer():
+    from aquashield import policies
+
+    policy = str(policies.model("baselines/rainbow"))
+    out = run("bench", "shield", policy, "--scenarios", "test,varied", "--episodes", "3", "--test-seeds", "0",
+              "--varied-seeds", "100", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert [r["scenario"] for r in result["runs"]] == ["test", "varied"] and result["layers"] == ["properties",
+                                                                                                 "lookahead"]
+    for r in result["runs"]:
+        for side in ("unshielded", "shielded"):
+            assert r[side]["reached"] + r[side]["collisions"] + r[side]["timeouts"] == r["episodes"] == 3
+            lo, hi = r[side]["success"]["ci95"]
+            assert 0.0 <= lo <= r[side]["success"]["rate"] <= hi <= 1.0
+        assert not r["index"] and set(r["interventions_by_layer"]) == {"properties", "lookahead", "stop"}
+        assert r["interventions_by_layer"]["properties"] == 0  # no index shipped: the lookahead alone
+        assert sum(r["prevented_by"].values()) == r["prevented"]
+    bad = run("bench", "shield", policy, "--layers", "properties")
+    assert bad.returncode == 2 and "has no index beside it" in bad.stderr
