@@ -93,3 +93,21 @@ def test_report_table_cells_escape_pipes_and_commands_are_code():
     assert lines[0] == "- command: `a | b`"  # a list item keeps its pipes
     assert lines[1] == "- members: 2, the table below"
     assert lines[-3:] == ["|---|---|", "| m\\|1 | 0 |", "| m2 |  |"]
+
+
+@pytest.mark.slow
+def test_over_mavlink_a_weak_policy_collides_unshielded_and_not_behind_the_shield(tmp_path):
+    """The shipped Rainbow baseline on the default mission's first four targets, the SITL and the
+    daemon as separate processes on loopback UDP: unshielded it closes on the tilted pontoon on
+    the way to the fourth target and hits it; behind the shield's lookahead it sails all four."""
+    from aquashield.demo import DemoConfig, run_demo
+
+    free = run_demo(DemoConfig(policy="baselines/rainbow", shield=False, targets=4, out=tmp_path / "free"))
+    assert free.collisions == 1 and free.targets_reached == 3 and free.shield_interventions == 0
+    shielded = run_demo(DemoConfig(policy="baselines/rainbow", shield=True, targets=4, out=tmp_path / "shielded"))
+    assert shielded.collisions == 0 and shielded.targets_reached == 4
+    rows = [json.loads(x) for x in (tmp_path / "shielded" / "runtime" / "decisions.jsonl").read_text().splitlines()]
+    layers = {r.get("layer") for r in rows if r["state"] == "control"}
+    assert "lookahead" in layers and shielded.shield_interventions > 0
+    summary = json.loads((tmp_path / "shielded" / "runtime" / "summary.json").read_text())
+    assert sum(summary["layers"].values()) == summary["interventions"] == shielded.shield_interventions
