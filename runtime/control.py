@@ -27,7 +27,7 @@ In order:
       and one that is not clear is replaced by the nearest clear command that the properties
       in force also allow: a discrete policy's own actions first, then the :data:`ESCAPES`
       (for a continuous policy, the discrete action table's commands and the escapes); where
-      none is clear, the stop, unless another candidate keeps clear for longer;
+      none is clear, the stop, unless another candidate keeps more clearance;
 
 5. a discrete action becomes its motor powers through the policy's own action table.
 
@@ -206,7 +206,7 @@ class ControlStep:
                        vehicle: Vehicle) -> tuple[Source, int | None, np.ndarray]:
         """The lookahead's repair of a command that is not clear: the nearest clear command that
         the properties in force allow (ties: the higher Q value); where none is clear, the stop,
-        unless it loses clearance sooner than another candidate, which is then taken."""
+        unless another candidate keeps more clearance along its path, which is then taken."""
         pol = self.policy
         if pol.discrete:
             table = np.asarray(pol.motor_table, np.float64)
@@ -223,12 +223,19 @@ class ControlStep:
             key = [(0, round(float(np.linalg.norm(m - motors)), 9), 0.0) for _, m in options]
         state = vehicle.state
         stop = self.lookahead.look(state, None)
-        latest, best = (stop.contact_s or np.inf), (Source.STOP, None, np.asarray(stop_powers(float(state[3]))))
+        best = (Source.STOP, None, np.asarray(stop_powers(float(state[3]))))
+        best_gap = np.inf if stop.clear else _kept(stop)  # the stop is the fallback, a clear command comes first
         for i in sorted(range(len(options)), key=key.__getitem__):
             a, m = options[i]
             look = self.lookahead.look(state, m)
             if look.clear:
                 return Source.LOOKAHEAD, a, m
-            if look.contact_s > latest:  # none clear: the command that keeps clear longest, the stop on ties
-                latest, best = look.contact_s, (Source.LOOKAHEAD, a, m)
+            if _kept(look) > best_gap:  # none clear: the one keeping the most clearance, the stop on ties
+                best_gap, best = _kept(look), (Source.LOOKAHEAD, a, m)
         return best
+
+
+def _kept(look: Look) -> float:
+    """The clearance a path that is not clear keeps, for choosing the least bad: none for one
+    into water not seen free."""
+    return 0.0 if look.unknown else look.clearance_m

@@ -86,12 +86,13 @@ class Hull:
              ) -> State:
         """The state ``dt`` seconds on under constant motor ``powers`` (one RK4 step)."""
         a, b = self.prop_command(powers[0]), self.prop_command(powers[1])
-        k1 = self.derivative(x, a, b, current)
-        k2 = self.derivative(tuple(xi + 0.5 * dt * ki for xi, ki in zip(x, k1, strict=True)), a, b, current)
-        k3 = self.derivative(tuple(xi + 0.5 * dt * ki for xi, ki in zip(x, k2, strict=True)), a, b, current)
-        k4 = self.derivative(tuple(xi + dt * ki for xi, ki in zip(x, k3, strict=True)), a, b, current)
-        return tuple(xi + dt / 6.0 * (p + 2.0 * q + 2.0 * w + z)
-                     for xi, p, q, w, z in zip(x, k1, k2, k3, k4, strict=True))
+        f, h = self.derivative, 0.5 * dt
+        k1 = f(x, a, b, current)
+        k2 = f(tuple(map(lambda xi, ki: xi + h * ki, x, k1)), a, b, current)
+        k3 = f(tuple(map(lambda xi, ki: xi + h * ki, x, k2)), a, b, current)
+        k4 = f(tuple(map(lambda xi, ki: xi + dt * ki, x, k3)), a, b, current)
+        sixth = dt / 6.0
+        return tuple(map(lambda xi, p, q, w, z: xi + sixth * (p + 2.0 * q + 2.0 * w + z), x, k1, k2, k3, k4))
 
     def rollout(self, x: State, command: Callable[[int, State], tuple[float, float]], steps: int,
                 dt: float, current: tuple[float, float] = (0.0, 0.0)) -> list[State]:

@@ -55,8 +55,8 @@ _DRIFT_GAP_S = 0.5
 _FAN_STEPS = 7
 """Directions of the free-space fan per gap between two rays (about 1.8 degrees apart)."""
 _MAX_FAN_RANGE_M = 60.0
-_CLOSING_TOLERANCE_M = 0.02
-"""Inside the margin, a path may come this much closer than the hull is now (the model's noise)."""
+_CONTACT_FLOOR_M = 0.05
+"""Inside the margin, no path may bring the hull closer than this to a remembered echo."""
 """A remembered point this close to a ray's bearing is on the ray (seen through if it reads farther)."""
 
 
@@ -72,6 +72,11 @@ class LookaheadConfig:
     """Length of the predicted path (the held command, then the stop)."""
     margin_m: float = bounded(0.5, ge=0.0)
     """Clearance kept between the hull's rectangle and every remembered point."""
+    dip_m: float = bounded(0.1, ge=0.0)
+    """Where the hull is already inside the margin (pushed there by waves and current), a path
+    is clear when it ends farther out than the hull is now and never comes more than this much
+    closer on the way: the way out of a drift onto an obstacle, a turn away, first swings the
+    stern a little towards it."""
     stop_speed_mps: float = bounded(STOP_SPEED_MPS, ge=0.0)
     """The stop's motors go from full astern to zero once the forward speed is this low."""
     memory_s: float = bounded(30.0, gt=0.0)
@@ -117,6 +122,11 @@ class ObstacleMemory:
 
     def clear(self) -> None:
         self.points, self.seen_s, self._cells = np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)
+
+    def drop(self, mask: np.ndarray) -> None:
+        """Forgets the points where ``mask`` is true."""
+        keep = ~mask
+        self.points, self.seen_s, self._cells = self.points[keep], self.seen_s[keep], self._cells[keep]
 
     def _cell(self, pts: np.ndarray) -> np.ndarray:
         q = np.floor(pts / self.cell_m).astype(np.int64)
@@ -303,10 +313,23 @@ class Lookahead:
         self._update_drift(vehicle)
         self._t = vehicle.t_s
         self.memory.add(vehicle.t_s, x[0], x[1], x[2], vehicle.ranges_m, vehicle.range_max_m)
+        self._forget_under_hull(x)
         if self.free is not None:
             self.free.add(vehicle.t_s, x[0], x[1], x[2], vehicle.ranges_m, vehicle.range_max_m)
             n, e = self._hull_points(np.asarray(x[:3])[None, :], self._footprint)
             self.free.mark(n, e, vehicle.t_s)
+
+    def _forget_under_hull(self, x: State) -> None:
+        """Drops the remembered echoes under the hull at its pose ``x``: the hull is there, so
+        they are stale, or were placed from a pose estimate that was off."""
+        pts = self.memory.points
+        if not len(pts):
+            return
+        dn, de = pts[:, 0] - x[0], pts[:, 1] - x[1]
+        c, s = math.cos(x[2]), math.sin(x[2])
+        under = (np.abs(dn * c + de * s) < self._half[0]) & (np.abs(de * c - dn * s) < self._half[1])
+        if under.any():
+            self.memory.drop(under)
 
     def clear(self) -> None:
         """Forgets every echo, all free space and the drift (a new start, a new layout)."""
@@ -341,18 +364,24 @@ class Lookahead:
         """Whether ``powers`` (None: the stop) is clear from ``state``.
 
         A path is clear when the hull keeps ``margin_m`` from every remembered echo all along it
-        (where the hull is already closer than that, when the path comes no closer than the hull
-        is now, so that a boat pushed inside the margin may still move away) and, with
-        ``unknown_space``, keeps its outline (drawn a cell inside) in water seen free."""
+        (where the hull is already closer than that: when the path ends farther out than the hull
+        is now, coming at most ``dip_m`` closer on the way, so that a boat pushed inside the
+        margin may still move away) and, with ``unknown_space``, keeps its outline (drawn a cell
+        inside) in water seen free."""
         self.checks += 1
         pts = self.memory.points
         if not len(pts) and self.free is None:
             return Look(True)
         path = self.path(state, powers)
         gap = self._clearance(state, path, pts)
-        allowed = min(self.config.margin_m, float(gap[0]) - _CLOSING_TOLERANCE_M)
-        low = gap[1:] < allowed
+        now, margin = float(gap[0]), self.config.margin_m
         least = float(gap[1:].min())
+        if now >= margin:
+            low = gap[1:] < margin
+        else:  # inside the margin: the path must end farther out than the hull is now, dipping little
+            low = gap[1:] < max(_CONTACT_FLOOR_M, now - self.config.dip_m)
+            if not low.any() and gap[-1] <= now:
+                low[-1] = True
         if low.any():
             return Look(False, least, (int(np.argmax(low)) + 1) * CONTROL_PERIOD_S)
         if self.free is not None:

@@ -160,3 +160,27 @@ def test_where_every_action_is_forbidden_the_boat_stops(policy, surge, motors):
     assert cmd.source is Source.STOP and cmd.verdict.blocked and cmd.action is None
     assert tuple(cmd.motors) == motors
     assert guard.interventions == 1 and step.sources[Source.STOP] == 1
+
+
+def test_an_echo_under_the_hull_is_forgotten():
+    """The hull occupies its own water: an echo remembered there came from a pose that was off."""
+    look = Lookahead()
+    scan = np.full(N_RAYS, RANGE)
+    scan[7] = 3.0
+    look.observe(Vehicle(0.0, _state(), scan, RANGE))
+    assert len(look.memory) == 1
+    moved = (2.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the estimate now puts the bow past the echo
+    look.observe(Vehicle(0.1, moved, np.full(N_RAYS, RANGE), RANGE))
+    assert len(look.memory) == 0
+
+
+def test_inside_the_margin_a_path_that_moves_away_is_clear_and_one_that_closes_is_not():
+    look = Lookahead(LookaheadConfig(unknown_space=False))
+    scan = np.full(N_RAYS, RANGE)
+    scan[7] = 1.0 + 0.2  # an obstacle dead ahead, 0.2 m off the bow
+    state = _state()
+    look.observe(Vehicle(0.0, state, scan, RANGE))
+    assert look.look(state, (-1.0, -1.0)).clear  # backing away: ends farther out
+    ahead = look.look(state, (1.0, 1.0))
+    assert not ahead.clear and ahead.clearance_m < 0.1
+    assert not look.look(state, None).clear  # staying put does not get out of the margin
