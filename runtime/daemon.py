@@ -58,7 +58,7 @@ from aquashield.runtime.control import ControlStep, Source
 from aquashield.runtime.estimator import EstimatorConfig, StateEstimator, observation_box
 from aquashield.runtime.guard import ContinuousRepair, Repair, ShieldGuard
 from aquashield.runtime.link import RuntimeLink
-from aquashield.runtime.lookahead import Lookahead, LookaheadConfig, Vehicle
+from aquashield.runtime.lookahead import GroundVelocity, Lookahead, LookaheadConfig, PoseSmoother, Vehicle
 from aquashield.runtime.policy import Policy
 
 MANUAL, HOLD = 0, 4
@@ -290,6 +290,8 @@ class Daemon:
         shielded = self.guard is not None or lookahead  # the lookahead flies with the index, or alone when asked
         look = Lookahead(cfg.lookahead) if shielded and cfg.lookahead.enabled else None
         self.control = ControlStep(self.policy, self.guard, self.leg_brake, look)
+        self._smooth = PoseSmoother(cfg.lookahead.pose_time_s)
+        self._track = GroundVelocity()
         self._leg: tuple[int, float, float] | None = None  # the target whose leg the control step has judged
         self.vehicle = VehicleLink(paired=None if cfg.check_pairing else True)
         self.seen = SensorClock()
@@ -524,8 +526,12 @@ class Daemon:
         vehicle = None
         if self.control.lookahead is not None:
             hull, (ml, mr) = self.control.lookahead.hull, self.control.last_motors
-            state = (float(x[0]), float(x[1]), float(x[3]), float(x[2]), 0.0, float(x[4]),
-                     hull.prop_command(float(ml)), hull.prop_command(float(mr)))  # sway: not estimated
+            u, psi = float(x[2]), float(x[3])
+            c, s = math.cos(psi), math.sin(psi)
+            track = self._track(t, float(x[0]), float(x[1]))
+            v = 0.0 if track is None else -track[0] * s + track[1] * c  # sideways, from the track
+            n, e = self._smooth(t, float(x[0]), float(x[1]), u * c - v * s, u * s + v * c)
+            state = (n, e, psi, u, v, float(x[4]), hull.prop_command(float(ml)), hull.prop_command(float(mr)))
             vehicle = Vehicle(t, state, self.lidar[:N_RAYS], self.lidar_range)
         cmd = self.control(obs, float(x[2]), lambda: observation_box(obs, self.est, (tn, te), self.distance_max,
                                                                       self.cfg.lidar_halfwidth), vehicle)

@@ -26,6 +26,7 @@ half a millisecond, and the candidates are flown only when the policy's command 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -100,6 +101,11 @@ class LookaheadConfig:
     (current, the waves' mean drift), low-passed, and carried along every predicted path."""
     drift_max_mps: float = bounded(1.0, ge=0.0)
     """Largest drift speed the estimate may reach."""
+    pose_time_s: float = bounded(3.0, ge=0.0)
+    """On the boat, the layer's position is the filter's velocity integrated, pulled towards the
+    filter's position with this time constant (:class:`PoseSmoother`; 0: the filter's position):
+    a GPS-corrected position jumps by tens of centimetres from one cycle to the next, and the
+    remembered echoes would jump with it. The simulator's evaluation gives the true pose."""
 
     def __post_init__(self) -> None:
         if self.hold_s > self.horizon_s:
@@ -221,6 +227,58 @@ class FreeSpace:
             return np.zeros(np.shape(north), bool)
         i, j, inside = self._cells(north, east)
         return inside & (self.seen_s[i, j] > t_s - self.memory_s)
+
+
+class PoseSmoother:
+    """A smooth position for the lookahead from a filter's estimate: each cycle the velocity over
+    ground moves it, and it is pulled towards the filter's position with time constant
+    ``time_s`` (a complementary filter: the velocity's smoothness over seconds, the position's
+    accuracy over longer). ``time_s = 0`` passes the filter's position through."""
+
+    def __init__(self, time_s: float):
+        self.time_s = time_s
+        self._last: tuple[float, float, float] | None = None  # t, north, east
+
+    def __call__(self, t_s: float, north_m: float, east_m: float, vel_north: float, vel_east: float
+                 ) -> tuple[float, float]:
+        last = self._last
+        dt = math.nan if last is None else t_s - last[0]
+        if self.time_s <= 0.0 or last is None or not 0.0 < dt <= _DRIFT_GAP_S:
+            n, e = north_m, east_m
+        else:
+            pull = min(1.0, dt / self.time_s)
+            n = last[1] + vel_north * dt
+            e = last[2] + vel_east * dt
+            n, e = n + pull * (north_m - n), e + pull * (east_m - e)
+        self._last = (t_s, n, e)
+        return n, e
+
+
+class GroundVelocity:
+    """Velocity over ground (north, east) from a position track: the slope of a least-squares
+    line through the positions of the last ``window_s`` seconds. The daemon's filter estimates
+    the speed along the heading, not sideways; a boat set sideways by a current shows it only
+    in its track, and the slope over seconds averages the GPS noise out (0.3 m of jitter over a
+    3 s window of 10 Hz positions: a few cm/s)."""
+
+    def __init__(self, window_s: float = 3.0):
+        self.window_s = window_s
+        self._track: deque[tuple[float, float, float]] = deque()
+
+    def __call__(self, t_s: float, north_m: float, east_m: float) -> tuple[float, float] | None:
+        """The velocity with the position at ``t_s`` added; None until the track spans a second."""
+        tr = self._track
+        if tr and not 0.0 < t_s - tr[-1][0] <= _DRIFT_GAP_S:
+            tr.clear()  # a gap, or time going back: a new track
+        tr.append((t_s, north_m, east_m))
+        while tr[0][0] < t_s - self.window_s:
+            tr.popleft()
+        if t_s - tr[0][0] < 1.0:
+            return None
+        a = np.asarray(tr)
+        t = a[:, 0] - a[:, 0].mean()
+        tt = float(t @ t)
+        return float(t @ a[:, 1]) / tt, float(t @ a[:, 2]) / tt
 
 
 @dataclass(frozen=True)

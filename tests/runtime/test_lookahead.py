@@ -184,3 +184,26 @@ def test_inside_the_margin_a_path_that_moves_away_is_clear_and_one_that_closes_i
     ahead = look.look(state, (1.0, 1.0))
     assert not ahead.clear and ahead.clearance_m < 0.1
     assert not look.look(state, None).clear  # staying put does not get out of the margin
+
+
+def test_the_ground_velocity_finds_a_sideways_set_in_a_noisy_track():
+    from aquashield.runtime.lookahead import GroundVelocity
+
+    rng = np.random.default_rng(0)
+    track = GroundVelocity(3.0)
+    got = None
+    for k in range(60):  # 6 s: 1 m/s north, set 0.2 m/s east, 0.3 m of position noise
+        t = k * CONTROL_PERIOD_S
+        got = track(t, 1.0 * t + rng.normal(0, 0.3), 0.2 * t + rng.normal(0, 0.3))
+    assert got == pytest.approx((1.0, 0.2), abs=0.15)
+    assert track(100.0, 0.0, 0.0) is None  # a gap starts a new track
+
+
+def test_the_pose_smoother_follows_the_velocity_and_is_pulled_to_the_fix():
+    from aquashield.runtime.lookahead import PoseSmoother
+
+    smooth = PoseSmoother(3.0)
+    assert smooth(0.0, 10.0, 5.0, 0.0, 0.0) == (10.0, 5.0)
+    n, e = smooth(0.1, 10.5, 5.0, 1.0, 0.0)  # a 0.5 m jump of the fix, 0.1 m of motion
+    assert 10.1 < n < 10.15 and e == pytest.approx(5.0)
+    assert PoseSmoother(0.0)(0.1, 10.5, 5.0, 1.0, 0.0) == (10.5, 5.0)
