@@ -27,6 +27,13 @@ def test_short_demo_mission_reaches_every_target_and_writes_its_report(tmp_path,
     assert "| targets reached | 5 / 5 |" in report and "![trajectory](trajectory.png)" in report
     rows = [json.loads(x) for x in (out / "runtime" / "decisions.jsonl").read_text().splitlines()]
     assert sum(r["state"] == "control" for r in rows) > 300
+    control = [r for r in rows if r["state"] == "control"]
+    assert {r["layer"] for r in control} <= {"policy", "properties", "lookahead", "stop"}
+    assert all(r["shield"]["coverage"] in ("outside", "proven", "open") for r in control)
+    assert all(r["lookahead"] is not None for r in control)  # the shield's second layer flew every cycle
+    rt = json.loads((out / "runtime" / "summary.json").read_text())
+    assert sum(rt["coverage"].values()) == len(control)
+    assert sum(rt["layers"].values()) == rt["interventions"] == sum(r["layer"] != "policy" for r in control)
     for tlog in (out / "sitl.tlog", out / "runtime" / "runtime.tlog"):
         assert tlog.stat().st_size > 10_000
     # The mission went through the mission protocol: the vehicle's tlog holds the upload.
