@@ -26,8 +26,12 @@ uncertainty box reaches into it puts the property in force.
   way. A command that was astern on both motors is left as the projection made it.
   ``continuous_repair="nearest"`` keeps the projection alone (the earlier rule).
 
-Where the index proves the region safe, nothing is checked: the policy cannot break the
-property there. An observation outside every property box is passed through.
+Where no command obeys every property in force (their forbidden sets cover every action, or
+no motor command breaks every clause), the verdict is ``blocked`` and the control step stops
+the boat (:mod:`aquashield.runtime.control`). The verdict also says what the index proves of
+the uncertainty box (:class:`Coverage`). Where the index proves the region safe, nothing is
+checked: the policy cannot break the property there. An observation outside every property
+box is passed through.
 """
 
 from __future__ import annotations
