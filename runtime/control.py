@@ -70,12 +70,12 @@ class Source(Enum):
 
 
 SHIELD_LAYERS = (Source.PROPERTIES, Source.LOOKAHEAD, Source.STOP)
+"""The sources that mean the shield replaced the policy's command."""
 
 ESCAPES = np.array([(-1.0, -1.0), (-1.0, 0.0), (0.0, -1.0), (0.0, 0.0)])
 """Commands the lookahead may take beyond the policy's own (full astern, astern turns, motors
 off): the way out of a tight spot for a policy whose actions all go ahead; astern, the free
 space decides where the hull may go."""
-"""The sources that mean the shield replaced the policy's command."""
 
 
 @dataclass(frozen=True)
@@ -148,20 +148,29 @@ class ControlStep:
         speed ``surge_mps``; ``box()`` gives the observation's uncertainty box (lo, hi), computed
         only when the properties are checked (None: the point ``obs``); ``vehicle`` feeds the
         lookahead layer (None: the layer is skipped this period)."""
-        if self.lookahead is not None and vehicle is not None:
-            self.lookahead.observe(vehicle)
         if self.brake is not None:
             brake = self.brake.braking_one(0, surge_mps)
             self.brake.advance_one(0, brake)
             if brake:
-                return self._taken(Command(_BRAKE, Source.BRAKE))
-        return self.decide(obs, box, vehicle, observed=True)
+                return self.braked(vehicle)
+        if self.lookahead is not None and vehicle is not None:
+            self.lookahead.observe(vehicle)
+        return self.decide(obs, box, vehicle, observed=True, surge_mps=surge_mps)
+
+    def braked(self, vehicle: Vehicle | None = None) -> Command:
+        """A period of the leg brake (decided here, or by a simulator that flies it): both motors
+        full astern, counted, and the vehicle's scan remembered."""
+        if self.lookahead is not None and vehicle is not None:
+            self.lookahead.observe(vehicle)
+        return self._taken(Command(_BRAKE, Source.BRAKE))
 
     def decide(self, obs: np.ndarray, box: Callable[[], tuple] | None = None, vehicle: Vehicle | None = None,
-               observed: bool = False) -> Command:
+               observed: bool = False, surge_mps: float | None = None) -> Command:
         """The policy's command at ``obs``, through the shield's layers (no leg brake); ``box`` and
         ``vehicle`` as for :meth:`__call__`, their time counted in the shield's. ``observed``: the
-        vehicle's scan is already remembered (by :meth:`__call__`)."""
+        vehicle's scan is already remembered (by :meth:`__call__`). ``surge_mps``, the forward
+        speed, sets the stop's motors where the vehicle does not (None: the vehicle's, else full
+        astern)."""
         pol = self.policy
         t0 = time.perf_counter()
         state = pol.state_vector() if self.guard is not None else None
@@ -174,7 +183,9 @@ class ControlStep:
             box_lo, box_hi = (obs, obs) if box is None else box()
             command, verdict = self.guard.apply(d, obs, box_lo, box_hi, state)
             if verdict.blocked:
-                source, action, motors = Source.STOP, None, np.asarray(stop_powers(self._surge(vehicle)), np.float64)
+                surge = float(vehicle.state[3]) if vehicle is not None else surge_mps
+                stop = stop_powers(float("inf") if surge is None else surge)
+                source, action, motors = Source.STOP, None, np.asarray(stop, np.float64)
             elif verdict.replaced:
                 source = Source.PROPERTIES
                 if pol.discrete:
@@ -197,10 +208,6 @@ class ControlStep:
         if self.lookahead is not None:
             self.lookahead.commanded(command.motors)
         return command
-
-    @staticmethod
-    def _surge(vehicle: Vehicle | None) -> float:
-        return float("inf") if vehicle is None else float(vehicle.state[3])
 
     def _clear_command(self, d: Decision, action: int | None, motors: np.ndarray, verdict: Verdict | None,
                        vehicle: Vehicle) -> tuple[Source, int | None, np.ndarray]:

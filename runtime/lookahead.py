@@ -10,17 +10,22 @@ the observation:
   ``OA_DB_SIZE``, keeps what its proximity sensor saw in the same way, so that the vehicle
   avoids what has left the sensor's view). A point that a later ray sees through (the ray
   reads farther than the point, along the point's bearing) is forgotten.
+* :class:`FreeSpace` keeps where the lidar has seen open water, or the hull has been; astern
+  of a boat that has not turned is unknown.
 * :class:`Lookahead` flies a motor command ahead with :class:`~aquashield.runtime.hull.Hull`
-  from the boat's current state: the command held for ``hold_s``, then the stop (both
-  motors full astern until the forward speed is down to ``stop_speed_mps``, then both at
-  zero) to ``horizon_s``. The command is *clear* when the hull's rectangle, grown by
-  ``margin_m`` on every side, meets no remembered point at any period of that path: the
-  boat can take it now and still stop short of everything it has seen. A command that is
+  from the boat's current state, carried by the estimated drift: the command held for
+  ``hold_s``, then the stop (both motors full astern until the forward speed is down to
+  ``stop_speed_mps``, then both at zero) to ``horizon_s``. The command is *clear* when the
+  hull's rectangle keeps ``margin_m`` from every remembered point along that path (inside the
+  margin already: when the path ends farther out) and its outline stays in water seen free:
+  the boat can take it now and still stop short of everything it has seen. A command that is
   not clear is replaced by the nearest clear candidate (a predictive safety filter with the
-  stop as its backup); when none is clear, the stop itself.
+  stop as its backup); when none is clear, by the stop, or the candidate keeping the most
+  clearance (:class:`~aquashield.runtime.control.ControlStep`).
 
 Everything here is plain Python and NumPy: one trajectory (30 periods of RK4) costs about
-half a millisecond, and the candidates are flown only when the policy's command is not clear.
+a quarter of a millisecond, and the candidates are flown only when the policy's command is not
+clear.
 """
 
 from __future__ import annotations
@@ -40,8 +45,16 @@ _RAY_OFFSETS = -np.radians(np.asarray(RAY_ANGLES_DEG))
 """Ray directions relative to the heading, clockwise (the NED yaw sense)."""
 _RAY_STEP = float(_RAY_OFFSETS[1] - _RAY_OFFSETS[0])
 _SEE_THROUGH_RAD = math.radians(2.0)
+"""A remembered point this close to a ray's bearing is on the ray (seen through if it reads farther)."""
 _OUTLINE_SPACING_M = 0.25
 """Spacing of the body-frame points on the hull's outline checked against the free space."""
+_DRIFT_GAP_S = 0.5
+"""Scans further apart than this do not update the drift estimate."""
+_FAN_STEPS = 7
+"""Directions of the free-space fan per gap between two rays (about 1.8 degrees apart)."""
+_MAX_FAN_RANGE_M = 60.0
+_CONTACT_FLOOR_M = 0.05
+"""Inside the margin, no path may bring the hull closer than this to a remembered echo."""
 
 
 def _hull_grid(half_length: float, half_beam: float, outline: bool) -> np.ndarray:
@@ -51,14 +64,6 @@ def _hull_grid(half_length: float, half_beam: float, outline: bool) -> np.ndarra
     ys = np.linspace(-half_beam, half_beam, 1 + math.ceil(2 * half_beam / _OUTLINE_SPACING_M))
     return np.array([(x, y) for x in xs for y in ys
                      if not outline or x in (xs[0], xs[-1]) or y in (ys[0], ys[-1])])
-_DRIFT_GAP_S = 0.5
-"""Scans further apart than this do not update the drift estimate."""
-_FAN_STEPS = 7
-"""Directions of the free-space fan per gap between two rays (about 1.8 degrees apart)."""
-_MAX_FAN_RANGE_M = 60.0
-_CONTACT_FLOOR_M = 0.05
-"""Inside the margin, no path may bring the hull closer than this to a remembered echo."""
-"""A remembered point this close to a ray's bearing is on the ray (seen through if it reads farther)."""
 
 
 @dataclass(frozen=True)
@@ -183,7 +188,7 @@ class FreeSpace:
         self._fan = np.concatenate([_RAY_OFFSETS[:-1, None] + sub[None, :] * _RAY_STEP, _RAY_OFFSETS[-1:, None]],
                                    axis=None)
         """Directions of the fan, relative to the heading; direction j lies between rays
-        ``_FAN_LEFT[j]`` and ``_FAN_LEFT[j] + 1`` (the last is the last ray)."""
+        ``_left[j]`` and ``_left[j] + 1`` (the last is the last ray)."""
         self._left = np.minimum(np.arange(len(self._fan)) // _FAN_STEPS, N_RAYS - 1)
         self._on_ray = np.arange(len(self._fan)) % _FAN_STEPS == 0
         self._radii = np.arange(0.0, _MAX_FAN_RANGE_M, 0.5 * cell_m)
@@ -328,7 +333,7 @@ class Lookahead:
         self._hold = max(1, round(c.hold_s / CONTROL_PERIOD_S))
         self._steps = max(self._hold, round(c.horizon_s / CONTROL_PERIOD_S))
         self._half = (0.5 * self.hull.length_m, 0.5 * self.hull.beam_m)
-        inset = max(0.0, self.config.free_cell_m)
+        inset = c.free_cell_m
         self._inset = _hull_grid(max(0.0, self._half[0] - inset), max(0.0, self._half[1] - inset), outline=True)
         """The hull's outline drawn a free-space cell inside: the points that must stay in water
         seen free (a hull that moves by less than a cell stays in the cells its footprint marked)."""
@@ -448,6 +453,10 @@ class Lookahead:
             if unknown.any():
                 return Look(False, least, (int(np.argmax(unknown)) + 1) * CONTROL_PERIOD_S, unknown=True)
         return Look(True, least)
+
+    def clearance_at(self, state: State) -> float:
+        """The distance from the hull at ``state``'s pose to the nearest remembered echo (inf: none)."""
+        return float(self._clearance(state, np.asarray(state[:3], float)[None, :], self.memory.points)[0])
 
     def _clearance(self, state: State, path: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """(T + 1,) distance from the hull to the nearest remembered echo, now and at each period

@@ -223,8 +223,8 @@ def _describe(sc, task, window: list[Step], k_end: int, seed: int, episode: int,
     props = tuple(sorted({p for s in window for p in s.in_force}))
     remembered = None
     if look is not None:
-        hull = (float(task._north[0]), float(task._east[0]), float(task._heading[0]), 0.0, 0.0, 0.0, 0.0, 0.0)
-        remembered = look.look(hull, (0.0, 0.0)).clearance_m <= REMEMBERED_WITHIN_M
+        pose = (float(task._north[0]), float(task._east[0]), float(task._heading[0]), 0.0, 0.0, 0.0, 0.0, 0.0)
+        remembered = look.clearance_at(pose) <= REMEMBERED_WITHIN_M
     return Collision(sc.name, seed, episode, contact, bearing, mode, float(task._surge[0]), front, props, window,
                      remembered)
 

@@ -92,6 +92,11 @@ class AquaticNavEnv(gym.Env[np.ndarray, np.int64 | np.ndarray]):
         return tuple(float(out[o[k]]) for k in VEHICLE_FIELDS)
 
     @property
+    def forward_speed_mps(self) -> float:
+        """The boat's true forward speed over ground."""
+        return float(self._task._surge[0])
+
+    @property
     def lidar_m(self) -> np.ndarray:
         """The lidar's 15 ranges (m) at the last step."""
         return self._task._lidar[0].copy()

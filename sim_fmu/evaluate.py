@@ -150,17 +150,14 @@ def fly_episode(env, step, obs: np.ndarray, braking: bool, out: Counter, on_step
         if braking:
             action, replaced, motors = idle, False, BRAKE_POWERS
             out["brake_steps"] += 1
-            if looking:
-                step.lookahead.observe(vehicle)
-                step.lookahead.commanded(BRAKE_POWERS)
-            step.sources[Source.BRAKE] += 1
-        else:
-            command = step.decide(obs, vehicle=vehicle)  # the exact observation: its uncertainty box is the point
+            step.braked(vehicle)
+        else:  # the exact observation: its uncertainty box is the point
+            command = step.decide(obs, vehicle=vehicle, surge_mps=env.forward_speed_mps)
             action, replaced, motors = command.policy_command(), command.replaced, command.motors
         if on_step is not None:
             on_step(obs, motors, braking)
         since = 0 if replaced else (None if since is None else since + 1)
-        if not braking and step.policy.discrete and command.action is None:  # the stop: no action gives it
+        if not braking and step.policy.discrete and command.action is None:  # the stop or an escape: no action gives it
             obs, _r, term, trunc, info = env.step_motors(motors)
         else:
             obs, _r, term, trunc, info = env.step(action)

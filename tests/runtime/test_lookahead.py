@@ -160,6 +160,10 @@ def test_where_every_action_is_forbidden_the_boat_stops(policy, surge, motors):
     assert cmd.source is Source.STOP and cmd.verdict.blocked and cmd.action is None
     assert tuple(cmd.motors) == motors
     assert guard.interventions == 1 and step.sources[Source.STOP] == 1
+    # without the lookahead's vehicle state the stop takes the forward speed given to the step
+    alone = ControlStep(policy, ShieldGuard(index, discrete=True, motor_table=policy.motor_table))
+    assert tuple(alone(_open_obs(), surge).motors) == motors
+    assert tuple(alone.decide(_open_obs(), surge_mps=surge).motors) == motors
 
 
 def test_an_echo_under_the_hull_is_forgotten():
