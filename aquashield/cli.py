@@ -84,6 +84,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from aquashield.training.population import PopulationConfig
     from aquashield.training.train import Algo, TrainConfig, resume_settings, train
 
+    if args.certified_weight is not None and args.algo != "distill":
+        raise ValueError(f"--certified-weight applies to --algo distill, not {args.algo}; drop it")
     if args.student and args.algo != "distill":
         raise ValueError(f"--student applies to --algo distill, not {args.algo}; drop it (a {args.algo} run's "
                          f"action space follows from its algorithm)")
@@ -99,7 +101,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                                   **{k: getattr(args, k) for k in POPULATION_OPTIONS
                                                      if getattr(args, k) is not None}),
                       teacher=Path(args.teacher) if args.teacher else None,
-                      distill=DistillConfig(student=args.student or "continuous"),
+                      distill=DistillConfig(student=args.student or "continuous",
+                                            certified_weight=args.certified_weight or 0.0),
                       collision_margin_m=args.collision_margin, leg_brake=args.leg_brake)
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
@@ -170,14 +173,15 @@ def _cmd_ship(args: argparse.Namespace) -> int:
     cfg = ShipConfig(runs=[Path(r) for r in args.runs], name=args.name, dest=Path(args.dest),
                      eval_episodes=args.eval_episodes, test_episodes=args.test_episodes, seed=args.seed,
                      run_by=args.run_by, candidates=args.candidates, verify_timeout_s=args.verify_timeout,
-                     workers=args.workers)
+                     workers=args.workers, min_certified=args.min_certified, allow_uncertified=args.allow_uncertified)
     prov = ship(cfg)
     t, s = prov["test_scenario_targets_unshielded_env"], prov["test_scenario_targets_shielded_env"]
     print(f"shipped {prov['model']} ({prov['algorithm']} seed {prov['seed']}) as {cfg.dest / cfg.name}.onnx: "
           f"{t['reached']}/{t['episodes']} test-scenario targets unshielded ({t['collisions']} collisions, "
           f"{t['timeouts']} time-outs), {s['reached']} shielded ({s['collisions']} collisions, "
           f"{s['interventions']} interventions; collisions it caused {s['shield_caused_collisions']}, prevented "
-          f"{s['shield_prevented_collisions']})")
+          f"{s['shield_prevented_collisions']}); least proven share of a property box "
+          f"{100 * prov['certificate']['least_proven_share']:.2f} %")
     return 0
 
 
@@ -520,6 +524,9 @@ def _add_train(sub) -> None:
     t.add_argument("--student", choices=[s.value for s in Student],
                    help="distill: the student's action space, motor powers or the 7 steering actions; its labels "
                         "and its loss obey that space's shipped properties (default: continuous)")
+    t.add_argument("--certified-weight", type=_non_negative_float, metavar="W", default=None,
+                   help="distill: weight of the certified-training loss, a hinge on sound bounds over sub-boxes "
+                        "of the property boxes that grow to the whole box (e.g. 1; default: 0, off)")
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
     _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)
@@ -548,6 +555,11 @@ def _add_ship(sub) -> None:
     sh.add_argument("--verify-timeout", type=float, default=30.0,
                     help="seconds per property when the chosen model still needs its shield index (default: 30)")
     sh.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")
+    sh.add_argument("--min-certified", type=_share, default=0.99, metavar="SHARE",
+                    help="the least share of every property's box the verifier must prove safe; a policy below it "
+                         "is refused (default: 0.99)")
+    sh.add_argument("--allow-uncertified", action="store_true",
+                    help="ship a policy below --min-certified anyway; its provenance records it as uncertified")
     sh.set_defaults(func=_cmd_ship)
 
 

@@ -23,6 +23,7 @@ import numpy as np
 from aquashield.core.backend import LOCAL, Backend
 from aquashield.core.index import Label
 from aquashield.shield.bounds import backsub_values, interval_bounds
+from aquashield.shield.chain import Chain
 from aquashield.shield.network import Network
 from aquashield.shield.spec import Spec
 
@@ -51,24 +52,29 @@ class BatchResult:
     """A float64 point (in some box) whose output satisfies the unsafe condition, if found."""
 
 
-def _spec_net(net: Network, spec: Spec) -> tuple[Network, list[slice]]:
-    C, d, rows = spec.stacked()
-    return net.with_output_map(C, d), rows
+_SPEC_NETS: dict[tuple[int, int], tuple] = {}
 
 
-def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: np.ndarray,
-                 search: bool = True) -> BatchResult:
-    """Decides a batch of boxes (B, n); pure, picklable inputs and outputs."""
-    snet, rows = _spec_net(net, spec)
-    B, _n = lo.shape
-    A = None
-    if method is Method.SYMBOLIC:
-        fwd: dict = {}
-        gl, gu = backsub_values(snet, lo, hi, forward_out=fwd)[snet.outputs[0]]
-        A = fwd[snet.outputs[0]].Al
-    else:
-        gl, gu = interval_bounds(snet, lo, hi)
-    # holds: every clause has a row that is certainly > 0; violated: a clause certainly <= 0.
+def _spec_net(net: Network, spec: Spec) -> tuple[Network, list[slice], Chain | None]:
+    """The network with the specification's rows as its output, each clause's rows, and its
+    chain form (None when it is not a chain); cached per (network, spec) pair."""
+    key = (id(net), id(spec))
+    hit = _SPEC_NETS.get(key)
+    if hit is None or hit[0] is not net or hit[1] is not spec:
+        C, d, rows = spec.stacked()
+        snet = net.with_output_map(C, d)
+        if len(_SPEC_NETS) >= 16:
+            _SPEC_NETS.clear()
+        hit = _SPEC_NETS[key] = (net, spec, snet, rows, Chain.of(snet))
+    return hit[2], hit[3], hit[4]
+
+
+def _labels(gl: np.ndarray, gu: np.ndarray, rows: list[slice]) -> tuple[np.ndarray, np.ndarray]:
+    """Labels from bounds of the spec rows (B, K), and the row of the clause closest to being
+    refuted in each box (its row with the largest lower bound, in the clause whose best row
+    is lowest): holds where every clause has a row certainly > 0, violated where some clause
+    has every row certainly <= 0."""
+    B = gl.shape[0]
     holds = np.ones(B, bool)
     violated = np.zeros(B, bool)
     best_row = np.zeros(B, np.intp)
@@ -76,30 +82,58 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     for r in rows:
         holds &= (gl[:, r] > 0.0).any(axis=1)
         violated |= (gu[:, r] <= 0.0).all(axis=1)
-        # The clause closest to being refuted: its row with the largest lower bound.
         k = r.start + gl[:, r].argmax(axis=1)
         gap = gl[np.arange(B), k]
         better = gap < best_gap
         best_row = np.where(better, k, best_row)
         best_gap = np.where(better, gap, best_gap)
     labels = np.where(holds, Label.HOLDS, np.where(violated, Label.VIOLATED, Label.UNKNOWN)).astype(np.uint8)
+    return labels, best_row
+
+
+def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: np.ndarray,
+                 search: bool = True) -> BatchResult:
+    """Decides a batch of boxes (B, n); pure, picklable inputs and outputs.
+
+    Interval bounds first; with the symbolic method, the boxes they leave undecided are
+    bounded by back-substitution (:meth:`Chain.crown <aquashield.shield.chain.Chain.crown>`
+    on feed-forward chains, :func:`~aquashield.shield.bounds.backsub_values` otherwise)."""
+    snet, rows, chain = _spec_net(net, spec)
+    lo, hi = np.atleast_2d(np.asarray(lo, np.float64)), np.atleast_2d(np.asarray(hi, np.float64))
+    B, n = lo.shape
+    if chain is not None:
+        ib = chain.interval_bounds(lo, hi)
+        gl, gu = ib.lower, ib.upper
+    else:
+        gl, gu = interval_bounds(snet, lo, hi)
+    labels, best_row = _labels(gl, gu, rows)
+    coef = None
+    if method is Method.SYMBOLIC and (labels == Label.UNKNOWN).any():
+        idx = np.flatnonzero(labels == Label.UNKNOWN)
+        if chain is not None:
+            b = chain.crown(lo[idx], hi[idx])
+            sl, su, A = b.lower, b.upper, b.coef  # A: (b, K, n)
+        else:
+            fwd: dict = {}
+            sl, su = backsub_values(snet, lo[idx], hi[idx], forward_out=fwd)[snet.outputs[0]]
+            A = fwd[snet.outputs[0]].Al.transpose(0, 2, 1)  # (b, n, K) -> (b, K, n)
+        gl[idx], gu[idx] = np.maximum(gl[idx], sl), np.minimum(gu[idx], su)
+        labels, best_row = _labels(gl, gu, rows)
+        coef = np.zeros((B, n))
+        coef[idx] = A[np.arange(len(idx)), best_row[idx]]
     unknown = labels == Label.UNKNOWN
     width = hi - lo
     split = np.zeros(B, np.intp)
     cex = None
     if unknown.any():
         idx = np.flatnonzero(unknown)
-        if A is not None:
-            # Smear: |coefficient of x_j| in the row's lower bound, times the width of x_j.
-            coef = A[idx, :, best_row[idx]]
-            score = np.abs(coef) * width[idx]
-        else:
-            coef = _finite_gradient(snet, lo[idx], hi[idx], best_row[idx])
-            score = np.abs(coef) * width[idx]
+        # Smear: |coefficient of x_j| in the row's lower bound, times the width of x_j.
+        c = coef[idx] if coef is not None else _finite_gradient(snet, lo[idx], hi[idx], best_row[idx])
+        score = np.abs(c) * width[idx]
         score = np.where(width[idx] > 0, score + 1e-300 * width[idx], -1.0)
         split[idx] = score.argmax(axis=1)
         if search:
-            cex = _search(snet, rows, lo[idx], hi[idx], coef)
+            cex = _search(snet, rows, lo[idx], hi[idx], c)
     return BatchResult(labels, split, cex)
 
 

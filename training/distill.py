@@ -30,7 +30,11 @@ falls short of obeying the property by the margin (zero where it does): for a co
 student how far its command lies inside a violation clause, for a discrete one how far its
 largest forbidden logit is not below its largest allowed one by ``logit_margin``.
 The student learns the properties over the whole box, not only on the states it visits: it
-needs its shield less (the figures: docs/results/training_distillation.md).
+needs its shield less (the figures: docs/results/training_distillation.md). With
+``certified_weight`` the loss also adds a hinge on sound bounds over sub-boxes of every
+property box, growing to the whole box (certified training,
+:mod:`aquashield.training.certified`), so that the verifier can prove what the samples
+only suggest.
 
 One iteration is ``update_every`` episodes. In each control step every boat flies the
 teacher's command with probability beta, else the student's mean (no exploration noise);
@@ -55,6 +59,7 @@ import torch
 from aquashield.core.contract import DISCRETE_MOTOR_TABLE, N_OBS
 from aquashield.runtime.guard import nearest_allowed, repair_continuous
 from aquashield.shield.spec import Spec
+from aquashield.training.certified import CertifiedConfig, CertifiedLoss
 from aquashield.training.errors import TrainError
 from aquashield.training.nets import N_ACTIONS, Arch, PolicyNet, QNet
 from aquashield.training.options import Student
@@ -97,6 +102,14 @@ class DistillConfig:
     candidate_beta: float = 0.05
     """Best-k candidates are kept, and the episodes to 95 % counted, only while beta is at
     most this: before, the success rate measures the teacher's flying more than the student's."""
+    certified_weight: float = CertifiedConfig.weight
+    """Weight of the certified-training hinge (:mod:`aquashield.training.certified`): sound
+    bounds over sub-boxes of the property boxes (0: off). This and the four below are the
+    fields of :class:`~aquashield.training.certified.CertifiedConfig`, with its defaults."""
+    certified_boxes: int = CertifiedConfig.boxes
+    certified_start_width: float = CertifiedConfig.start_width
+    certified_ramp_fits: int = CertifiedConfig.ramp_fits
+    certified_margin: float = CertifiedConfig.margin
 
     def __post_init__(self):
         if self.student not in STUDENTS:
@@ -118,6 +131,15 @@ class DistillConfig:
         for name in ("beta_start", "beta_decay", "candidate_beta"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"distill.{name}={getattr(self, name)} must lie in [0, 1]")
+        try:
+            self.certified()
+        except ValueError as e:
+            raise ValueError(f"distill.{e}") from None
+
+    def certified(self) -> CertifiedConfig:
+        """The certified-training settings as their own configuration."""
+        return CertifiedConfig(self.certified_weight, self.certified_boxes, self.certified_start_width,
+                               self.certified_ramp_fits, self.certified_margin)
 
 
 class Distill:
@@ -155,6 +177,8 @@ class Distill:
         self._forbidden = torch.as_tensor(np.array([np.isin(np.arange(N_ACTIONS), p.forbidden_actions)
                                                     for p in self.properties], bool).reshape(-1, N_ACTIONS))
         self.pi = QNet(arch) if self.discrete else PolicyNet(arch, motor_range=motor_range)
+        self.certified = (CertifiedLoss(self.properties, self.discrete, cfg.certified(), motor_range)
+                          if cfg.certified_weight > 0 and self.properties else None)
         self.opt = torch.optim.Adam(self.pi.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(seed)
         self.x = np.zeros((cfg.dataset, N_OBS), np.float32)
@@ -306,6 +330,8 @@ class Distill:
                 if len(bx) and c.property_weight:
                     b = torch.as_tensor(self.rng.integers(0, len(bx), c.minibatch))
                     loss = loss + c.property_weight * self.hinge(self.pi(bx[b])[0], bk[b]).mean()
+                if self.certified is not None:
+                    loss = loss + c.certified_weight * self.certified(self.pi, self.rng, self.iterations)
                 self.opt.zero_grad()
                 loss.backward()
                 self.opt.step()

@@ -24,7 +24,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +62,32 @@ class ShipConfig:
     verify_timeout_s: float = 30.0
     """Seconds per property when the chosen model is not the run's verified ``policy.onnx``."""
     workers: int = 2
+    min_certified: float = 0.99
+    """The least share of every property's box that must be proven to hold (the certificate)."""
+    allow_uncertified: bool = False
+    """Ship a policy below ``min_certified`` anyway (the provenance says it is uncertified)."""
+
+    def __post_init__(self):
+        if not 0.0 <= self.min_certified <= 1.0:
+            raise ShipError(f"--min-certified {self.min_certified} must lie in [0, 1] (a share of each property's box)")
+
+
+def check_certificate(cfg: ShipConfig, model: Path, verification: list[dict]) -> dict:
+    """The model's certificate (:func:`aquashield.training.train.certificate`) with whether it
+    passes ``cfg.min_certified``; refuses one that does not unless ``cfg.allow_uncertified``."""
+    from aquashield.training.train import certificate
+
+    cert = certificate(verification)
+    cert["required_share"] = cfg.min_certified
+    cert["certified"] = cert["least_proven_share"] >= cfg.min_certified
+    if not cert["certified"] and not cfg.allow_uncertified:
+        short = ", ".join(f"{name} {100 * p['proven_share']:.2f} %" for name, p in cert["properties"].items()
+                          if p["proven_share"] < cfg.min_certified)
+        raise ShipError(f"{model} is proven safe on less than {100 * cfg.min_certified:g} % of its property boxes "
+                        f"({short}); train it with certified training (aquashield train --algo distill "
+                        "--certified-weight 1), give the verifier more time (--verify-timeout), or ship it "
+                        "uncertified with --allow-uncertified")
+    return cert
 
 
 def _candidate(run: Path, name: str) -> dict:
@@ -156,8 +182,11 @@ def ship(cfg: ShipConfig, log=print) -> dict:
                                          cfg.verify_timeout_s, cfg.workers, index, report)
             verified_by = (f"aquashield ship: aquashield.training.train.verify_policy, {cfg.verify_timeout_s:g} s "
                            f"per property, the state bounded over the {run_scenario(summary)!r} scenario's episode")
+        cert = check_certificate(cfg, model, verification)
+        log(_certificate_line(cert))
         test, shielded = _test_both(cfg, model, index, log)
         prov = _provenance(cfg, scored, chosen, test, shielded, sha, verification, verified_by)
+        prov["certificate"] = cert
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
@@ -211,6 +240,8 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
         scenarios = {run_scenario(s) for s in summaries}
         verification = verify_policy(model, cfg.name == "discrete", sorted(scenarios)[0], cfg.verify_timeout_s,
                                      cfg.workers, index, report)
+        cert = check_certificate(cfg, model, verification)
+        log(_certificate_line(cert))
         test, shielded = _test_both(cfg, model, index, log)
         sha = hashlib.sha256(model.read_bytes()).hexdigest()
         listing = json.loads({p.key: p.value for p in ensemble.metadata_props}["aquashield.ensemble"])
@@ -243,6 +274,7 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
             "verification": verification,
             "verified_by": (f"aquashield ship: aquashield.training.train.verify_policy, {cfg.verify_timeout_s:g} s "
                             "per property"),
+            "certificate": cert,
         }
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
     finally:
@@ -250,11 +282,19 @@ def _ship_ensemble(cfg: ShipConfig, summaries: list[dict], log) -> dict:
     return prov
 
 
+def _certificate_line(cert: dict) -> str:
+    per = ", ".join(f"{name} {100 * p['proven_share']:.2f} %" for name, p in cert["properties"].items())
+    verdict = "certified" if cert["certified"] else "UNCERTIFIED"
+    return f"certificate: proven {per} (required {100 * cert['required_share']:g} %): {verdict}"
+
+
 def _ship_command(cfg: ShipConfig) -> str:
     """The ``aquashield ship`` command that makes this selection."""
     return "aquashield ship " + " ".join(
         [*map(relative, cfg.runs), "--name", cfg.name, "--dest", relative(cfg.dest), "--candidates", cfg.candidates,
-         "--verify-timeout", f"{cfg.verify_timeout_s:g}"])
+         "--verify-timeout", f"{cfg.verify_timeout_s:g}",
+         *([] if cfg.min_certified == 0.99 else ["--min-certified", f"{cfg.min_certified:g}"]),
+         *(["--allow-uncertified"] if cfg.allow_uncertified else [])])
 
 
 def _test_records(cfg: ShipConfig, test: dict, shielded: dict) -> dict:
@@ -381,9 +421,12 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
         test, shielded = _test_both(ship_cfg, model, index, log)
         records = _test_records(ship_cfg, test, shielded)
         # an earlier rebuild's record goes into this one's, so that a second rebuild loses nothing
-        before = {k: prov[k] for k in ("verification", "verified_by", *records, "reshielded") if k in prov}
+        before = {k: prov[k] for k in ("verification", "verified_by", "certificate", *records, "reshielded")
+                  if k in prov}
         prov |= records
         prov["verification"] = verification
+        prov["certificate"] = check_certificate(replace(ship_cfg, allow_uncertified=True), model, verification)
+        log(_certificate_line(prov["certificate"]))
         prov["verified_by"] = (f"aquashield reshield: aquashield.training.train.verify_policy, "
                                f"{cfg.verify_timeout_s:g} s per property, the state bounded over the "
                                f"{cfg.scenario!r} scenario's episode")

@@ -499,7 +499,21 @@ def verify_policy(model: Path, discrete: bool, scenario: str, timeout_s: float, 
     results, _, _ = run_verify(vc, progress=progress)
     return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
              "violation_upper": r.violation_upper,
-             "violation_estimate": None if r.estimate is None else r.estimate.value} for s, r in results]
+             "violation_estimate": None if r.estimate is None else r.estimate.value,
+             "proven_share": 1.0 - r.violation_upper, "method": r.method, "max_depth": max(r.tree.depth),
+             "boxes": r.boxes, "seconds": round(r.seconds, 3), "timeout_s": timeout_s} for s, r in results]
+
+
+def certificate(verification: list[dict]) -> dict:
+    """The certificate of a verified policy from its verification rows: the share of each
+    property's box proven to hold, how (method, deepest sub-box, sub-boxes, seconds, budget),
+    and the least proven share. Rows written before the certificate was recorded lack the
+    method and the figures; they are derived from the violation bound alone."""
+    props = {v["property"]: {"proven_share": round(v.get("proven_share", 1.0 - v["violation_upper"]), 6),
+                             "result": v["result"], **{k: v[k] for k in ("method", "max_depth", "boxes", "seconds",
+                                                                         "timeout_s") if k in v}}
+             for v in verification}
+    return {"least_proven_share": min((p["proven_share"] for p in props.values()), default=0.0), "properties": props}
 
 
 FIXED_ON_RESUME = {"rainbow": (), "ppo": (), "distill": (), "population": ("every", "workers")}

@@ -51,7 +51,7 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     candidates, root = runs
     dest = root / "policies"
     prov = ship(ShipConfig(candidates, "discrete", dest, eval_episodes=4, test_episodes=4, run_by="pytest",
-                           verify_timeout_s=1.0, workers=1), log=lambda _m: None)
+                           verify_timeout_s=1.0, workers=1, allow_uncertified=True), log=lambda _m: None)
     reached = {relative(m): evaluate_policy(m, "evaluation", 4, 0)["reached"] for r in candidates for m in _models(r)}
     assert len(reached) > len(candidates)  # the best-k models compete, not only each run's policy.onnx
     assert prov["evaluation_scenario_targets"]["candidates"] == reached
@@ -75,8 +75,8 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]  # no staging left behind
     chosen_run = Path(prov["command"].split("--out ")[1])
     other = next(r for r in candidates if r != chosen_run)
-    ship(ShipConfig([other], "discrete", dest, eval_episodes=4, test_episodes=4, candidates="policy"),
-         log=lambda _m: None)
+    ship(ShipConfig([other], "discrete", dest, eval_episodes=4, test_episodes=4, candidates="policy",
+                    min_certified=0.0), log=lambda _m: None)
     assert (dest / "discrete.onnx").read_bytes() == (other / "policy.onnx").read_bytes()
     assert (dest / "discrete_report" / "report.md").read_bytes() == (other / "report" / "report.md").read_bytes()
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]
@@ -98,7 +98,7 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
 
     monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
     prov = ship(ShipConfig([run], "discrete", tmp_path, eval_episodes=2, test_episodes=2, verify_timeout_s=1.0,
-                           workers=1), log=lambda _m: None)
+                           workers=1, allow_uncertified=True), log=lambda _m: None)
     assert prov["model"] == relative(target) and "aquashield ship" in prov["verified_by"]
     sha = hashlib.sha256(target.read_bytes()).hexdigest()
     assert (tmp_path / "discrete.onnx").read_bytes() == target.read_bytes()
@@ -111,7 +111,7 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
 def test_an_ensemble_of_every_best_k_model_is_verified_tested_and_installed(runs, tmp_path):
     candidates, _ = runs
     prov = ship(ShipConfig(candidates, "discrete", tmp_path, eval_episodes=2, test_episodes=3, candidates="ensemble",
-                           verify_timeout_s=1.0, workers=1), log=lambda _m: None)
+                           verify_timeout_s=1.0, workers=1, allow_uncertified=True), log=lambda _m: None)
     members = [m for r in candidates for m in _models(r)]
     assert [e["model"] for e in prov["members"]] == [relative(m) for m in members]
     assert all(e["command"].startswith("aquashield train --algo per") for e in prov["members"])
@@ -126,6 +126,25 @@ def test_an_ensemble_of_every_best_k_model_is_verified_tested_and_installed(runs
     assert prov["test_scenario_targets_unshielded_env"]["reached"] == test["reached"]
     assert json.loads((tmp_path / "discrete.provenance.json").read_text()) == prov
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_policy_below_the_certified_share_is_refused_with_its_figures(runs, tmp_path):
+    candidates, _ = runs
+    run = candidates[0]
+    with pytest.raises(ShipError, match=r"proven safe on less than 99 % of its property boxes \(theta0 [0-9.]+ %.*"
+                                        r"--allow-uncertified"):
+        ship(ShipConfig([run], "discrete", tmp_path / "dest", candidates="policy", eval_episodes=2, test_episodes=2),
+             log=lambda _m: None)
+    assert not (tmp_path / "dest" / "discrete.onnx").exists()
+    prov = ship(ShipConfig([run], "discrete", tmp_path / "dest", candidates="policy", eval_episodes=2,
+                           test_episodes=2, allow_uncertified=True), log=lambda _m: None)
+    cert = prov["certificate"]
+    trained = json.loads((run / "summary.json").read_text())["verification"]
+    assert cert["certified"] is False and cert["required_share"] == 0.99
+    assert set(cert["properties"]) == {v["property"] for v in trained}
+    assert cert["least_proven_share"] == pytest.approx(min(1 - v["violation_upper"] for v in trained), abs=1e-6)
+    assert cert["least_proven_share"] < 0.99
+    assert "--allow-uncertified" in prov["selected_by"]
 
 
 def test_unusable_runs_are_refused_with_the_fix(runs, tmp_path):

@@ -1,0 +1,284 @@
+"""Batched bounds of feed-forward chains: interval arithmetic and CROWN back-substitution
+over many boxes in a few large matrix products.
+
+Most policies are chains: affine maps with elementwise activations between them (ReLU,
+sigmoid, tanh), the specification's linear map last. :meth:`Chain.of` recognises such a
+:class:`~aquashield.shield.network.Network` (None for anything else: recurrent cells,
+products, slices go through :mod:`aquashield.shield.bounds`). On a chain, a batch of B
+boxes is bounded as follows:
+
+1. interval bounds of every value (Moore), the fallback and the magnitudes that bound
+   rounding errors;
+2. the pre-activation bounds of every activation by back-substitution (CROWN, Zhang et
+   al., NeurIPS 2018): the affine map before it, then each earlier relaxation and affine
+   map, down to the input box. The relaxations are the operators' own
+   (:meth:`Activation.relax <aquashield.shield.ops.Activation.relax>`), made from the
+   tightest bounds known, so ReLU's triangle with the adaptive lower slope and the
+   sigmoid's and tanh's chord and tangent lines. Wide layers are bounded ``neuron_chunk``
+   neurons at a time;
+3. the output by the same back-substitution.
+
+Coefficients that do not depend on the box (the affine maps between the output and the
+last activation, and the first step from any pre-activation) are multiplied once per
+network, not once per box. Per-box coefficient matrices are multiplied as one matrix
+product over the whole batch ((B K, d) @ (d, d')).
+
+Floating point. As in :mod:`aquashield.shield.ops`: every product and sum is followed by an
+a-priori bound of its rounding error, ``gamma_n * sum |terms|``, added outward. The sum of
+magnitudes ``|L| |W| v`` is evaluated as ``|L| (|W| v)``, which is the same number in exact
+arithmetic and costs a matrix-vector product instead of a matrix-matrix one. The
+interval and CROWN bounds are intersected, so each is only ever tightened.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from aquashield.shield.network import Network
+from aquashield.shield.ops import Activation, Affine, Relaxation, Relu, down, gamma, up
+
+
+@dataclass(frozen=True)
+class Step:
+    """One item of a chain: an affine map ``W v + b`` (``act`` None) or an activation."""
+
+    W: np.ndarray | None = None
+    b: np.ndarray | None = None
+    act: Activation | None = None
+
+    @property
+    def affine(self) -> bool:
+        return self.act is None
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Bounds of a chain's output over a batch of boxes, and what the back-substitution found."""
+
+    lower: np.ndarray
+    """(B, m) sound lower bounds of each output."""
+    upper: np.ndarray
+    """(B, m) sound upper bounds of each output."""
+    coef: np.ndarray | None
+    """(B, m, n) coefficients on the input of each output's lower bound (CROWN), None for
+    interval bounds: how much each input moves the bound, the branching heuristic's score."""
+    pre: list[tuple[np.ndarray, np.ndarray]]
+    """(B, d) bounds of each activation's input, in order."""
+
+
+class Chain:
+    """A feed-forward network as a list of :class:`Step`."""
+
+    def __init__(self, steps: list[Step], n_inputs: int):
+        self.steps, self.n = steps, n_inputs
+        self.absW = [None if s.W is None else np.abs(s.W) for s in steps]
+        self.absb = [None if s.b is None else np.abs(s.b) for s in steps]
+
+    @classmethod
+    def of(cls, net: Network) -> Chain | None:
+        """The chain of ``net``, or None when it is not one (several inputs, products,
+        slices, affine maps of several values, values read twice)."""
+        if len(net.inputs) != 1 or len(net.outputs) != 1:
+            return None
+        current = net.inputs[0][0]
+        steps: list[Step] = []
+        for op in net.ops:
+            if op.inputs != (current,):
+                return None
+            if isinstance(op, Affine):
+                steps.append(Step(op.weights[0], op.bias))
+            elif isinstance(op, Activation):
+                steps.append(Step(act=op))
+            else:
+                return None
+            current = op.output
+        if current != net.outputs[0] or not steps or not steps[-1].affine:
+            return None
+        return cls(steps, net.input_size)
+
+    # ------------------------------------------------------------- interval arithmetic
+    def _affine_interval(self, i: int, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = self.steps[i]
+        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)  # rounding of mid and rad is covered below
+        c = mid @ s.W.T + s.b
+        r = rad @ self.absW[i].T
+        mag = np.maximum(np.abs(lo), np.abs(hi)) @ self.absW[i].T + self.absb[i]
+        err = gamma(s.W.shape[1] + 4) * (mag + np.abs(c) + r)
+        return down(c - r - err), up(c + r + err)
+
+    def interval(self, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Interval bounds of the value after every step, (B, size) each."""
+        out = []
+        for i, s in enumerate(self.steps):
+            if s.affine:
+                lo, hi = self._affine_interval(i, lo, hi)
+            else:
+                lo, hi = s.act.interval([lo], [hi])
+            out.append((lo, hi))
+        return out
+
+    # ----------------------------------------------------------- back-substitution
+    def _backward(self, upto: int, L: np.ndarray, bias: np.ndarray, err: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray, vals: list, relax: dict[int, Relaxation], keep_coef: bool = False):
+        """Lower bound of ``L v + bias`` where ``v`` is the input of step ``upto`` (the value
+        after step ``upto - 1``), L (K, d) shared by the boxes or (B, K, d), substituting
+        steps ``upto - 1 .. 0`` back to the boxes (B, n). Returns (B, K) lower bounds and,
+        with ``keep_coef``, the (B, K, n) coefficients on the input."""
+        B = lo.shape[0]
+        # per-box coefficients are kept as (K, B, d): matrix products over the batch need no transposes
+        i = upto - 1
+        while i >= 0:
+            s = self.steps[i]
+            if s.affine:
+                vin = self._vmax(i, lo, hi, vals)
+                absL = np.abs(L)
+                if L.ndim == 2:  # shared: one product for every box
+                    bias = bias + L @ s.b
+                    err = err + gamma(s.W.shape[0] + 2) * (absL @ self.absb[i] + (vin @ (absL @ self.absW[i]).T))
+                    L = L @ s.W
+                else:
+                    K, Bk, d = L.shape
+                    bias = bias + (L @ s.b).T
+                    wv = vin @ self.absW[i].T  # (B, d): |W| max|v| per box
+                    err = err + gamma(d + 2) * ((absL @ self.absb[i]).T + np.einsum("kbd,bd->bk", absL, wv))
+                    L = (L.reshape(K * Bk, d) @ s.W).reshape(K, Bk, s.W.shape[1])
+                i -= 1
+                continue
+            r = relax[i]
+            if L.ndim == 2 and i > 0 and self.steps[i - 1].affine:
+                L, bias, err = self._fused(i, L, bias, err, r, lo, hi, vals)
+                i -= 2
+                continue
+            vin = self._vmax(i, lo, hi, vals)
+            if L.ndim == 2:
+                L = np.broadcast_to(L[:, None, :], (L.shape[0], B, L.shape[1]))
+            Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
+            coef = Lp * r.a_lo + Ln * r.a_up
+            t = np.einsum("kbd,bd->bk", Lp, r.c_lo) + np.einsum("kbd,bd->bk", Ln, r.c_up)
+            d = coef.shape[2]
+            err = err + gamma(d + 3) * (np.einsum("kbd,bd->bk", np.abs(coef), vin)
+                                        + np.einsum("kbd,bd->bk", np.abs(L), np.abs(r.c_lo) + np.abs(r.c_up)))
+            bias = bias + t
+            L = coef
+            i -= 1
+        # concretize over the boxes
+        if L.ndim == 2:
+            L = np.broadcast_to(L[:, None, :], (L.shape[0], B, L.shape[1]))
+        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        absL = np.abs(L)
+        val = np.einsum("kbn,bn->bk", L, mid) - np.einsum("kbn,bn->bk", absL, rad) + bias
+        xm = np.maximum(np.abs(lo), np.abs(hi))
+        err = err + gamma(self.n + 4) * (np.einsum("kbn,bn->bk", absL, xm) + np.abs(bias) + np.abs(val))
+        return down(val - err), (L.transpose(1, 0, 2) if keep_coef else None)
+
+    def _vmax(self, i: int, lo: np.ndarray, hi: np.ndarray, vals: list) -> np.ndarray:
+        """max |v| of the input of step i, (B, d)."""
+        a, b = vals[i - 1] if i else (lo, hi)
+        return np.maximum(np.abs(a), np.abs(b))
+
+    def _fused(self, i: int, L: np.ndarray, bias: np.ndarray, err: np.ndarray, r: Relaxation, lo: np.ndarray,
+               hi: np.ndarray, vals: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Activation step i and affine step i - 1 at once, for coefficients L (K, d) shared
+        by the boxes: ``(L+ diag(a_lo) + L- diag(a_up)) W = L+ (a_lo W) + L- (a_up W)``, one
+        matrix product over the batch each, without the (B, K, d) coefficient matrices. The
+        slopes of a monotone activation are nonnegative, so ``|coefficients|`` splits the
+        same way for the rounding bounds."""
+        W, b = self.steps[i - 1].W, self.steps[i - 1].b
+        B = lo.shape[0]
+        K, d = L.shape
+        n_in = W.shape[1]
+        Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
+        a_lo, a_up = r.a_lo, r.a_up  # (B, d), >= 0
+        if (a_lo < 0).any() or (a_up < 0).any():  # pragma: no cover - monotone activations only
+            raise ValueError("fused back-substitution needs nonnegative relaxation slopes")
+        vin_act = self._vmax(i, lo, hi, vals)  # (B, d)
+        vin_aff = self._vmax(i - 1, lo, hi, vals)  # (B, n_in)
+        wv = vin_aff @ self.absW[i - 1].T  # (B, d)
+        Aneg = np.abs(Ln)
+
+        def both(x_lo: np.ndarray, x_up: np.ndarray) -> np.ndarray:  # L+ x_lo + L- x_up, (B, d) -> (B, K)
+            return (x_lo @ Lp.T) + (x_up @ Ln.T)
+
+        def mags(x_lo: np.ndarray, x_up: np.ndarray) -> np.ndarray:  # |L+| x_lo + |L-| x_up
+            return (x_lo @ Lp.T) + (x_up @ Aneg.T)
+
+        bias = bias + both(r.c_lo, r.c_up) + both(a_lo * b, a_up * b)
+        err = err + gamma(d + 3) * (mags(a_lo * vin_act, a_up * vin_act) + np.abs(r.c_lo) @ Lp.T
+                                    + np.abs(r.c_up) @ Aneg.T)
+        err = err + gamma(d + 2) * (mags(a_lo * np.abs(b), a_up * np.abs(b)) + mags(a_lo * wv, a_up * wv))
+        # (K, d) @ (d, B n_in) twice: the new coefficients of every box
+        Wlo = (a_lo.T[:, :, None] * W[:, None, :]).reshape(d, B * n_in)
+        Wup = (a_up.T[:, :, None] * W[:, None, :]).reshape(d, B * n_in)
+        newL = (Lp @ Wlo + Ln @ Wup).reshape(K, B, n_in)
+        return newL, bias, err
+
+    def crown(self, lo: np.ndarray, hi: np.ndarray, neuron_chunk: int = 64) -> Bounds:
+        """CROWN bounds of the output over boxes (B, n); see the module docstring."""
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        B = lo.shape[0]
+        vals = self.interval(lo, hi)
+        relax: dict[int, Relaxation] = {}
+        pre = []
+        for i, s in enumerate(self.steps):
+            if s.affine:
+                continue
+            j = i - 1  # the value bounded: the input of the activation, the output of step j
+            if j > 0 and self.steps[j].affine and not self._first_affine(j):
+                l0, u0 = vals[j]
+                W, b = self.steps[j].W, self.steps[j].b
+                lows, ups = [], []
+                for a in range(0, W.shape[0], neuron_chunk):
+                    Wc, bc = W[a:a + neuron_chunk], b[a:a + neuron_chunk]
+                    K = Wc.shape[0]
+                    e0 = gamma(2) * np.broadcast_to(np.abs(bc), (B, K))
+                    lw, _ = self._backward(j, Wc, np.broadcast_to(bc, (B, K)), e0, lo, hi, vals, relax)
+                    nu, _ = self._backward(j, -Wc, np.broadcast_to(-bc, (B, K)), e0, lo, hi, vals, relax)
+                    lows.append(lw)
+                    ups.append(-nu)
+                lw, uw = np.concatenate(lows, axis=1), np.concatenate(ups, axis=1)
+                nl = np.maximum(l0, lw)
+                vals[j] = (nl, np.maximum(np.minimum(u0, uw), nl))
+                vals[i] = s.act.interval([vals[j][0]], [vals[j][1]])
+                self._refresh(i + 1, vals)
+            pre.append(vals[j])
+            relax[i] = s.act.relax([vals[j][0]], [vals[j][1]])
+        # the output: back-substitution from after the last step
+        last = len(self.steps)
+        m = self.steps[-1].W.shape[0]
+        eye = np.eye(m)
+        zero = np.zeros((B, m))
+        low, coef = self._backward(last, eye, zero, zero, lo, hi, vals, relax, keep_coef=True)
+        nup, _ = self._backward(last, -eye, zero, zero, lo, hi, vals, relax)
+        l0, u0 = vals[-1]
+        lower = np.maximum(l0, low)
+        upper = np.maximum(np.minimum(u0, -nup), lower)
+        return Bounds(lower, upper, coef, pre)
+
+    def _first_affine(self, j: int) -> bool:
+        """Whether step j is preceded by affine steps only (its interval bound is already the
+        best a linear bound can give: exact up to rounding)."""
+        return all(s.affine for s in self.steps[:j])
+
+    def _refresh(self, start: int, vals: list) -> None:
+        """Interval bounds of the steps from ``start`` on, after a tightening before them,
+        intersected with what was known."""
+        for i in range(start, len(self.steps)):
+            s = self.steps[i]
+            lo, hi = vals[i - 1]
+            nl, nu = self._affine_interval(i, lo, hi) if s.affine else s.act.interval([lo], [hi])
+            ol, ou = vals[i]
+            low = np.maximum(ol, nl)
+            vals[i] = (low, np.maximum(np.minimum(ou, nu), low))
+
+    def interval_bounds(self, lo: np.ndarray, hi: np.ndarray) -> Bounds:
+        """Interval bounds of the output over boxes (B, n)."""
+        vals = self.interval(np.asarray(lo, np.float64), np.asarray(hi, np.float64))
+        pre = [vals[i - 1] for i, s in enumerate(self.steps) if not s.affine]
+        return Bounds(vals[-1][0], vals[-1][1], None, pre)
+
+
+def is_relu_chain(chain: Chain) -> bool:
+    """Whether every activation of the chain is a ReLU (piecewise linear: exact MILP encodings exist)."""
+    return all(s.affine or isinstance(s.act, Relu) for s in chain.steps)

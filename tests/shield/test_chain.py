@@ -1,0 +1,51 @@
+"""The batched chain bounds: sound on random ReLU/tanh/sigmoid chains, at least as tight as the
+generic back-substitution sweep, and used by the verifier."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aquashield.shield.bounds import backsub_values, interval_bounds
+from aquashield.shield.chain import Chain
+from aquashield.shield.network import load_onnx
+from tests.shield.nets import lstm_policy, mlp
+from tests.shield.test_bounds import random_boxes
+
+ACTS = [["Relu", "Relu", "Relu"], ["Tanh", "Sigmoid", "Relu"], ["Sigmoid", "Tanh", "Tanh"], ["Relu", "Sigmoid"]]
+
+
+@pytest.mark.parametrize("acts", ACTS)
+def test_chain_bounds_are_sound(tmp_path, acts):
+    rng = np.random.default_rng(len(acts) * 7 + len(acts[0]))
+    sizes = [6, 16, 16, 8, 4][:len(acts) + 2]
+    for seed in range(3):
+        net = load_onnx(mlp(tmp_path / f"m{seed}.onnx", sizes, acts, seed=seed))
+        chain = Chain.of(net)
+        assert chain is not None
+        for scale in (0.05, 0.5, 3.0):
+            lo, hi = random_boxes(rng, 24, 6, scale)
+            for bounds in (chain.crown(lo, hi, neuron_chunk=5), chain.interval_bounds(lo, hi)):
+                pts = lo[:, None, :] + (hi - lo)[:, None, :] * rng.random((24, 400, 6))
+                pts[:, 0], pts[:, 1] = lo, hi
+                y = net.evaluate(pts.reshape(-1, 6)).reshape(24, 400, -1)
+                assert (y >= bounds.lower[:, None, :]).all()
+                assert (y <= bounds.upper[:, None, :]).all()
+
+
+def test_chain_crown_is_no_looser_than_the_generic_sweep(tmp_path):
+    rng = np.random.default_rng(3)
+    net = load_onnx(mlp(tmp_path / "m.onnx", [5, 24, 24, 3], ["Relu", "Relu"], seed=1))
+    lo, hi = random_boxes(rng, 64, 5, 0.6)
+    b = Chain.of(net).crown(lo, hi)
+    gl, gu = backsub_values(net, lo, hi)[net.outputs[0]]
+    il, iu = interval_bounds(net, lo, hi)
+    slack = 1e-9 * (1 + np.abs(gl))
+    assert (b.lower >= gl - slack).all() and (b.upper <= gu + slack).all()
+    assert (b.lower > il + 1e-6).mean() > 0.5  # and tighter than intervals on most boxes
+    # the coefficients of each lower bound on the input: one row per output
+    assert b.coef.shape == (64, 3, 5)
+
+
+def test_networks_that_are_not_chains_are_refused(tmp_path):
+    assert Chain.of(load_onnx(lstm_policy(tmp_path / "l.onnx"))) is None
