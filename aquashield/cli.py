@@ -71,7 +71,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     cfg = VerifyConfig(model=Path(args.model), spec=Path(args.spec), timeout_s=args.timeout, workers=args.workers,
                        method=Method[args.method.upper()], max_depth=args.max_depth,
                        index=Path(args.index) if args.index else None,
-                       report=Path(args.report) if args.report else None, samples=args.samples,
+                       report=Path(args.report) if args.report else None, samples=args.samples, metric=args.metric,
                        state_horizon=args.state_horizon, backend=_backend(args))
     if cfg.timeout_s <= 0:
         raise ValueError(f"--timeout {cfg.timeout_s} must be positive (seconds per property)")
@@ -246,6 +246,23 @@ def _cmd_bench_runtime(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_bounds(args: argparse.Namespace) -> int:
+    from aquashield.bench.bounds import run, table
+    from aquashield.policies import model as policy_path
+    from aquashield.shield.spec import PROPERTY_DIR
+
+    policy = Path(args.policy) if args.policy else policy_path("discrete")
+    if args.properties:
+        props = Path(args.properties)
+    else:
+        from aquashield.runtime.policy import Policy
+
+        props = PROPERTY_DIR / ("paper_discrete.toml" if Policy(policy).discrete else "paper_continuous.toml")
+    widths = tuple(_share(w) for w in args.widths.split(","))
+    print(table(run(policy, props, widths, args.batch, args.seconds, args.rounds), policy))
+    return 0
+
+
 def _cmd_bench_verify(args: argparse.Namespace) -> int:
     from aquashield.bench.verify import run
     from aquashield.shield.bab import Method
@@ -408,6 +425,17 @@ def _add_bench(sub) -> None:
     s.add_argument("--rounds", type=_positive_int, default=3, help="interleaved rounds, medians reported (default: 3)")
     s.add_argument("--scenario", default="training", help="scenario name or TOML path (default: training)")
     s.set_defaults(func=_cmd_bench_sim)
+
+    bb = bsub.add_parser("bounds", help="sub-boxes bounded per second on one core, by method")
+    bb.add_argument("--policy", default=None, help="feed-forward ONNX policy (default: the shipped policies/discrete.onnx)")
+    bb.add_argument("--properties", default=None,
+                    help="property file whose first box is sampled (default: the paper's for the policy's kind)")
+    bb.add_argument("--widths", default="0.25,0.125,0.0625",
+                    help="sub-box widths as shares of the property box, comma-separated (default: 0.25,0.125,0.0625)")
+    bb.add_argument("--batch", type=_positive_int, default=4096, help="sub-boxes per call (default: 4096)")
+    bb.add_argument("--seconds", type=float, default=1.0, help="least duration of each timing (default: 1)")
+    bb.add_argument("--rounds", type=_positive_int, default=3, help="timings per figure, the best kept (default: 3)")
+    bb.set_defaults(func=_cmd_bench_bounds)
 
     bv = bsub.add_parser("verify", help="completeness on the VNN-COMP suites (ACAS Xu, cartpole)")
     bv.add_argument("--timeout", type=float, default=60.0, help="seconds per instance (default: 60)")
@@ -629,9 +657,13 @@ def _add_verify(sub) -> None:
     v.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default: 2)")
     v.add_argument("--method", choices=["interval", "symbolic"], default="symbolic", help="bound method")
     v.add_argument("--max-depth", type=_positive_int, default=40, help="deepest bisection (default: 40)")
+    v.add_argument("--metric", action=argparse.BooleanOptionalAction, default=None,
+                   help="explore the whole input box for the violation metric (the bracket of the violated share) "
+                        "instead of stopping at the first counterexample (default: on for decision-property files, "
+                        "off for VNN-LIB)")
     v.add_argument("--samples", type=_non_negative_int, default=20000,
-                   help="points sampled in the unknown volume for the violation estimate, decision properties "
-                        "only (default: 20000; 0: none)")
+                   help="points sampled in the unknown volume for the violation estimate, with the metric "
+                        "(default: 20000; 0: none)")
     v.add_argument("--state-horizon", type=_positive_int, default=None,
                    help="recurrent policies: longest episode in steps, for a bounded-horizon state box when no "
                         "invariant exists (the AquaDrone scenarios: 600)")

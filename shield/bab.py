@@ -96,8 +96,9 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     """Decides a batch of boxes (B, n); pure, picklable inputs and outputs.
 
     Interval bounds first; with the symbolic method, the boxes they leave undecided are
-    bounded by back-substitution (:meth:`Chain.crown <aquashield.shield.chain.Chain.crown>`
-    on feed-forward chains, :func:`~aquashield.shield.bounds.backsub_values` otherwise)."""
+    bounded by back-substitution: on feed-forward chains CROWN-IBP, then on the boxes still
+    undecided full CROWN (:meth:`Chain.crown <aquashield.shield.chain.Chain.crown>`), on other
+    networks the operator sweep (:func:`~aquashield.shield.bounds.backsub_values`)."""
     snet, rows, chain = _spec_net(net, spec)
     lo, hi = np.atleast_2d(np.asarray(lo, np.float64)), np.atleast_2d(np.asarray(hi, np.float64))
     B, n = lo.shape
@@ -109,18 +110,23 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     labels, best_row = _labels(gl, gu, rows)
     coef = None
     if method is Method.SYMBOLIC and (labels == Label.UNKNOWN).any():
-        idx = np.flatnonzero(labels == Label.UNKNOWN)
-        if chain is not None:
-            b = chain.crown(lo[idx], hi[idx])
-            sl, su, A = b.lower, b.upper, b.coef  # A: (b, K, n)
-        else:
-            fwd: dict = {}
-            sl, su = backsub_values(snet, lo[idx], hi[idx], forward_out=fwd)[snet.outputs[0]]
-            A = fwd[snet.outputs[0]].Al.transpose(0, 2, 1)  # (b, n, K) -> (b, K, n)
-        gl[idx], gu[idx] = np.maximum(gl[idx], sl), np.minimum(gu[idx], su)
-        labels, best_row = _labels(gl, gu, rows)
         coef = np.zeros((B, n))
-        coef[idx] = A[np.arange(len(idx)), best_row[idx]]
+        # cheaper bounds first: each stage bounds only the boxes the previous ones left undecided
+        stages = ("interval", "crown") if chain is not None else ("sweep",)
+        for stage in stages:
+            idx = np.flatnonzero(labels == Label.UNKNOWN)
+            if not len(idx):
+                break
+            if chain is not None:
+                b = chain.crown(lo[idx], hi[idx], intermediate=stage)
+                sl, su, A = b.lower, b.upper, b.coef  # A: (b, K, n)
+            else:
+                fwd: dict = {}
+                sl, su = backsub_values(snet, lo[idx], hi[idx], forward_out=fwd)[snet.outputs[0]]
+                A = fwd[snet.outputs[0]].Al.transpose(0, 2, 1)  # (b, n, K) -> (b, K, n)
+            gl[idx], gu[idx] = np.maximum(gl[idx], sl), np.minimum(gu[idx], su)
+            labels, best_row = _labels(gl, gu, rows)
+            coef[idx] = A[np.arange(len(idx)), best_row[idx]]
     unknown = labels == Label.UNKNOWN
     width = hi - lo
     split = np.zeros(B, np.intp)
@@ -134,6 +140,11 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
         split[idx] = score.argmax(axis=1)
         if search:
             cex = _search(snet, rows, lo[idx], hi[idx], c)
+            if cex is None and chain is not None:
+                # the most promising boxes first: the lowest upper bound of a clause's largest row
+                promise = np.min([gu[idx][:, r].max(axis=1) for r in rows], axis=0)
+                pick = idx[np.argsort(promise)[:ATTACK_BOXES]]
+                cex = _attack(chain, rows, lo[pick], hi[pick])
     return BatchResult(labels, split, cex)
 
 
@@ -170,6 +181,34 @@ def _search(snet: Network, rows: list[slice], lo: np.ndarray, hi: np.ndarray, co
         hit = (g[:, r] <= 0.0).all(axis=1)
         if hit.any():
             return pts[np.flatnonzero(hit)[0]].copy()
+    return None
+
+
+ATTACK_BOXES = 64
+"""Undecided boxes per batch that the projected-gradient attack searches."""
+
+
+def _attack(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, starts: int = 4,
+            steps: int = 12) -> np.ndarray | None:
+    """Projected gradient descent (signed steps, halving) on the clause nearest to holding
+    at each point, its largest row, from the centre and random points of each box; a point
+    where every row of some clause is <= 0 is returned."""
+    rng = np.random.default_rng(1)
+    B, n = lo.shape
+    width = hi - lo
+    x = np.concatenate([0.5 * (lo + hi)] + [lo + width * rng.random((B, n)) for _ in range(starts - 1)])
+    blo, bhi, w = np.tile(lo, (starts, 1)), np.tile(hi, (starts, 1)), np.tile(width, (starts, 1))
+    step = 0.25 * w
+    for _ in range(steps + 1):
+        y, J = chain.jacobian(x)
+        worst = np.stack([y[:, r].max(axis=1) for r in rows], axis=1)  # (P, clauses): <= 0 is a counterexample
+        if (worst <= 0.0).any():
+            return x[np.flatnonzero((worst <= 0.0).any(axis=1))[0]].copy()
+        top = np.stack([r.start + y[:, r].argmax(axis=1) for r in rows], axis=1)  # each clause's largest row
+        row = top[np.arange(len(x)), worst.argmin(axis=1)]
+        g = J[np.arange(len(x)), row]
+        x = np.clip(x - step * np.sign(g), blo, bhi)
+        step *= 0.6
     return None
 
 

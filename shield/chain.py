@@ -147,7 +147,9 @@ class Chain:
                 i -= 1
                 continue
             r = relax[i]
-            if L.ndim == 2 and i > 0 and self.steps[i - 1].affine:
+            monotone = bool((r.a_lo >= 0).all() and (r.a_up >= 0).all())
+            if monotone and L.ndim == 2 and i > 0 and self.steps[i - 1].affine and self.steps[i - 1].W.shape[1] < 2 * L.shape[0]:
+                # fused when its (d, B, n_in) products are smaller than the (K, B, d) coefficients
                 L, bias, err = self._fused(i, L, bias, err, r, lo, hi, vals)
                 i -= 2
                 continue
@@ -155,11 +157,17 @@ class Chain:
             if L.ndim == 2:
                 L = np.broadcast_to(L[:, None, :], (L.shape[0], B, L.shape[1]))
             Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
-            coef = Lp * r.a_lo + Ln * r.a_up
+            coef = Lp * r.a_lo
+            coef += Ln * r.a_up
             t = np.einsum("kbd,bd->bk", Lp, r.c_lo) + np.einsum("kbd,bd->bk", Ln, r.c_up)
             d = coef.shape[2]
-            err = err + gamma(d + 3) * (np.einsum("kbd,bd->bk", np.abs(coef), vin)
-                                        + np.einsum("kbd,bd->bk", np.abs(L), np.abs(r.c_lo) + np.abs(r.c_up)))
+            cmag = np.abs(r.c_lo) + np.abs(r.c_up)
+            if monotone:  # |coef| = L+ a_lo - L- a_up and |L| = L+ - L-: no absolute-value passes
+                err = err + gamma(d + 3) * (np.einsum("kbd,bd->bk", Lp, r.a_lo * vin + cmag)
+                                            - np.einsum("kbd,bd->bk", Ln, r.a_up * vin + cmag))
+            else:
+                err = err + gamma(d + 3) * (np.einsum("kbd,bd->bk", np.abs(coef), vin)
+                                            + np.einsum("kbd,bd->bk", np.abs(L), cmag))
             bias = bias + t
             L = coef
             i -= 1
@@ -190,9 +198,7 @@ class Chain:
         K, d = L.shape
         n_in = W.shape[1]
         Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
-        a_lo, a_up = r.a_lo, r.a_up  # (B, d), >= 0
-        if (a_lo < 0).any() or (a_up < 0).any():  # pragma: no cover - monotone activations only
-            raise ValueError("fused back-substitution needs nonnegative relaxation slopes")
+        a_lo, a_up = r.a_lo, r.a_up  # (B, d), >= 0: the caller checked
         vin_act = self._vmax(i, lo, hi, vals)  # (B, d)
         vin_aff = self._vmax(i - 1, lo, hi, vals)  # (B, n_in)
         wv = vin_aff @ self.absW[i - 1].T  # (B, d)
@@ -214,8 +220,12 @@ class Chain:
         newL = (Lp @ Wlo + Ln @ Wup).reshape(K, B, n_in)
         return newL, bias, err
 
-    def crown(self, lo: np.ndarray, hi: np.ndarray, neuron_chunk: int = 64) -> Bounds:
-        """CROWN bounds of the output over boxes (B, n); see the module docstring."""
+    def crown(self, lo: np.ndarray, hi: np.ndarray, neuron_chunk: int = 64, intermediate: str = "crown") -> Bounds:
+        """CROWN bounds of the output over boxes (B, n); see the module docstring. With
+        ``intermediate="interval"`` the activations' input bounds are the interval ones
+        (CROWN-IBP: one back-substitution, from the output, instead of one per layer)."""
+        if intermediate not in ("crown", "interval"):
+            raise ValueError(f"intermediate={intermediate!r}: 'crown' or 'interval'")
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         B = lo.shape[0]
         vals = self.interval(lo, hi)
@@ -225,7 +235,7 @@ class Chain:
             if s.affine:
                 continue
             j = i - 1  # the value bounded: the input of the activation, the output of step j
-            if j > 0 and self.steps[j].affine and not self._first_affine(j):
+            if intermediate == "crown" and j > 0 and self.steps[j].affine and not self._first_affine(j):
                 l0, u0 = vals[j]
                 W, b = self.steps[j].W, self.steps[j].b
                 lows, ups = [], []
@@ -277,6 +287,33 @@ class Chain:
         vals = self.interval(np.asarray(lo, np.float64), np.asarray(hi, np.float64))
         pre = [vals[i - 1] for i, s in enumerate(self.steps) if not s.affine]
         return Bounds(vals[-1][0], vals[-1][1], None, pre)
+
+
+    # --------------------------------------------------------------- points
+    def jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Outputs (B, m) and their Jacobians (B, m, n) at points x (B, n) in float64 (a
+        ReLU's derivative at 0 taken as 0): the counterexample search's gradients."""
+        v = np.asarray(x, np.float64)
+        slopes = []
+        for s in self.steps:
+            if s.affine:
+                v = v @ s.W.T + s.b
+            else:
+                if isinstance(s.act, Relu):
+                    slopes.append((v > 0).astype(np.float64))
+                else:
+                    slopes.append(s.act.df(v))
+                v = s.act.evaluate([v])
+        m = self.steps[-1].W.shape[0]
+        J = np.broadcast_to(np.eye(m), (v.shape[0], m, m))
+        k = len(slopes)
+        for s in reversed(self.steps):
+            if s.affine:
+                J = J @ s.W
+            else:
+                k -= 1
+                J = J * slopes[k][:, None, :]
+        return v, J
 
 
 def is_relu_chain(chain: Chain) -> bool:

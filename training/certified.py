@@ -125,8 +125,10 @@ class CertifiedConfig:
     ramp_fits: int = 5
     """Fits over which the width grows linearly to the whole box."""
     margin: float = 0.5
-    """How far the bound must clear the property: logits for a discrete policy, motor-power
-    units for a continuous one."""
+    """How far the bounds must clear a discrete property, in logits."""
+    motor_margin: float = 0.05
+    """How far the bounds must clear a continuous property, in motor power (the paper's
+    clauses leave a band 0.4 wide between going straight and turning)."""
 
     def __post_init__(self):
         if not self.weight >= 0.0:
@@ -139,6 +141,8 @@ class CertifiedConfig:
             raise ValueError(f"certified_ramp_fits={self.ramp_fits} must be at least 0")
         if not self.margin >= 0.0:
             raise ValueError(f"certified_margin={self.margin} must be at least 0")
+        if not 0.0 <= self.motor_margin < 1.0:
+            raise ValueError(f"certified_motor_margin={self.motor_margin} must lie in [0, 1)")
 
     def width(self, fit: int) -> float:
         """The sub-box width at fit ``fit`` (0-based)."""
@@ -182,12 +186,13 @@ class CertifiedLoss:
 
     def shortfall(self, layers: Layers, k: int, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
         """Per sub-box, how far the bounds fall short of proving property ``k`` by the margin (B,)."""
-        m = self.cfg.margin
         if self.discrete:
+            m = self.cfg.margin
             rows = self.pairs[k]  # (F, A, 7)
             F, A, n = rows.shape
             lb = lower_bound(layers, lo, hi, rows.reshape(F * A, n)).reshape(-1, F, A)
             return torch.relu(m - lb.max(dim=-1).values).sum(-1)
+        m = self.cfg.motor_margin
         zl, zu = interval_bounds(layers, lo, hi)
         cl = crown_ibp_lower(layers, lo, hi, torch.eye(zl.shape[1]))
         cu = -crown_ibp_lower(layers, lo, hi, -torch.eye(zl.shape[1]))

@@ -104,12 +104,13 @@ class DistillConfig:
     most this: before, the success rate measures the teacher's flying more than the student's."""
     certified_weight: float = CertifiedConfig.weight
     """Weight of the certified-training hinge (:mod:`aquashield.training.certified`): sound
-    bounds over sub-boxes of the property boxes (0: off). This and the four below are the
+    bounds over sub-boxes of the property boxes (0: off). This and the five below are the
     fields of :class:`~aquashield.training.certified.CertifiedConfig`, with its defaults."""
     certified_boxes: int = CertifiedConfig.boxes
     certified_start_width: float = CertifiedConfig.start_width
     certified_ramp_fits: int = CertifiedConfig.ramp_fits
     certified_margin: float = CertifiedConfig.margin
+    certified_motor_margin: float = CertifiedConfig.motor_margin
 
     def __post_init__(self):
         if self.student not in STUDENTS:
@@ -139,7 +140,7 @@ class DistillConfig:
     def certified(self) -> CertifiedConfig:
         """The certified-training settings as their own configuration."""
         return CertifiedConfig(self.certified_weight, self.certified_boxes, self.certified_start_width,
-                               self.certified_ramp_fits, self.certified_margin)
+                               self.certified_ramp_fits, self.certified_margin, self.certified_motor_margin)
 
 
 class Distill:

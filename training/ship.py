@@ -72,21 +72,29 @@ class ShipConfig:
             raise ShipError(f"--min-certified {self.min_certified} must lie in [0, 1] (a share of each property's box)")
 
 
-def check_certificate(cfg: ShipConfig, model: Path, verification: list[dict]) -> dict:
-    """The model's certificate (:func:`aquashield.training.train.certificate`) with whether it
-    passes ``cfg.min_certified``; refuses one that does not unless ``cfg.allow_uncertified``."""
+def _certificate_of(cfg: ShipConfig, verification: list[dict]) -> dict:
+    """The certificate (:func:`aquashield.training.train.certificate`) with whether it passes ``cfg.min_certified``."""
     from aquashield.training.train import certificate
 
     cert = certificate(verification)
     cert["required_share"] = cfg.min_certified
     cert["certified"] = cert["least_proven_share"] >= cfg.min_certified
+    return cert
+
+
+def _refusal(cfg: ShipConfig, model: Path, cert: dict) -> str:
+    short = ", ".join(f"{name} {100 * p['proven_share']:.2f} %" for name, p in cert["properties"].items()
+                      if p["proven_share"] < cfg.min_certified)
+    return (f"{model} is proven safe on less than {100 * cfg.min_certified:g} % of its property boxes ({short}); "
+            "train it with certified training (aquashield train --algo distill --certified-weight 1), give the "
+            "verifier more time (--verify-timeout), or ship it uncertified with --allow-uncertified")
+
+
+def check_certificate(cfg: ShipConfig, model: Path, verification: list[dict]) -> dict:
+    """The model's certificate; refuses one below ``cfg.min_certified`` unless ``cfg.allow_uncertified``."""
+    cert = _certificate_of(cfg, verification)
     if not cert["certified"] and not cfg.allow_uncertified:
-        short = ", ".join(f"{name} {100 * p['proven_share']:.2f} %" for name, p in cert["properties"].items()
-                          if p["proven_share"] < cfg.min_certified)
-        raise ShipError(f"{model} is proven safe on less than {100 * cfg.min_certified:g} % of its property boxes "
-                        f"({short}); train it with certified training (aquashield train --algo distill "
-                        "--certified-weight 1), give the verifier more time (--verify-timeout), or ship it "
-                        "uncertified with --allow-uncertified")
+        raise ShipError(_refusal(cfg, model, cert))
     return cert
 
 
@@ -162,31 +170,47 @@ def ship(cfg: ShipConfig, log=print) -> dict:
             log(f"{model}: {ev['reached']}/{cfg.eval_episodes} evaluation targets, training success "
                 f"{training_rate:.2f}")
             scored.append((ev["reached"], training_rate, model, run, summary))
-    chosen = max(scored, key=lambda s: (s[0], s[1]))
-    _, _, model, run, summary = chosen
-    log(f"chosen {model}")
-    sha = hashlib.sha256(model.read_bytes()).hexdigest()
+    ranked = sorted(scored, key=lambda s: (s[0], s[1]), reverse=True)
     cfg.dest.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{cfg.name}.", dir=cfg.dest))
     try:
-        if model == run / "policy.onnx":
-            index, report, verification = run / "policy.shield", run / "report", summary.get("verification", [])
-            verified_by = "aquashield train (the run's own verification)"
-        else:
-            from aquashield.training.train import verify_policy
+        refused: list[tuple[Path, dict]] = []
+        for n, chosen in enumerate(ranked):
+            _, _, model, run, summary = chosen
+            log(f"chosen {model}" if not refused else f"next best: {model}")
+            if model == run / "policy.onnx":
+                index, report, verification = run / "policy.shield", run / "report", summary.get("verification", [])
+                verified_by = "aquashield train (the run's own verification)"
+            else:
+                from aquashield.training.train import verify_policy
 
-            log(f"verifying {model} (it is not the run's verified policy.onnx)")
-            index, report = stage / "verified.shield", stage / "verified_report"
-            # _candidate checked that every run's algorithm makes the policy family cfg.name names
-            verification = verify_policy(model, cfg.name == "discrete", run_scenario(summary),
-                                         cfg.verify_timeout_s, cfg.workers, index, report)
-            verified_by = (f"aquashield ship: aquashield.training.train.verify_policy, {cfg.verify_timeout_s:g} s "
-                           f"per property, the state bounded over the {run_scenario(summary)!r} scenario's episode")
-        cert = check_certificate(cfg, model, verification)
+                log(f"verifying {model} (it is not the run's verified policy.onnx)")
+                index, report = stage / f"verified{n}.shield", stage / f"verified{n}_report"
+                # _candidate checked that every run's algorithm makes the policy family cfg.name names
+                verification = verify_policy(model, cfg.name == "discrete", run_scenario(summary),
+                                             cfg.verify_timeout_s, cfg.workers, index, report)
+                verified_by = (f"aquashield ship: aquashield.training.train.verify_policy, "
+                               f"{cfg.verify_timeout_s:g} s per property, the state bounded over the "
+                               f"{run_scenario(summary)!r} scenario's episode")
+            try:
+                cert = check_certificate(cfg, model, verification)
+            except ShipError:
+                refused.append((model, _certificate_of(cfg, verification)))
+                log(f"{model}: {_certificate_line(refused[-1][1])}")
+                continue
+            break
+        else:
+            best, cert = refused[0]
+            others = len(refused) - 1
+            raise ShipError(_refusal(cfg, best, cert) + (f"; none of the other {others} candidate(s) is certified "
+                                                          "either" if others else ""))
         log(_certificate_line(cert))
+        sha = hashlib.sha256(model.read_bytes()).hexdigest()
         test, shielded = _test_both(cfg, model, index, log)
         prov = _provenance(cfg, scored, chosen, test, shielded, sha, verification, verified_by)
         prov["certificate"] = cert
+        if refused:
+            prov["refused_uncertified"] = {relative(m): c["least_proven_share"] for m, c in refused}
         _install(stage, model, index, report, cfg.dest, cfg.name, prov)
     finally:
         shutil.rmtree(stage, ignore_errors=True)

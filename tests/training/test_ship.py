@@ -147,6 +147,37 @@ def test_a_policy_below_the_certified_share_is_refused_with_its_figures(runs, tm
     assert "--allow-uncertified" in prov["selected_by"]
 
 
+def test_an_uncertified_best_candidate_gives_way_to_the_next_certified_one(runs, monkeypatch, tmp_path):
+    """The evaluation is steered so that run 0's policy.onnx ranks first; run 1 is a copy whose
+    recorded verification proves every property (its policy.onnx then ranks second)."""
+    import shutil
+
+    import aquashield.sim_fmu.evaluate
+
+    candidates, _ = runs
+    first = candidates[0] / "policy.onnx"
+    certified = shutil.copytree(candidates[1], tmp_path / "certified_run")
+    summary = json.loads((certified / "summary.json").read_text())
+    summary["verification"] = [{**v, "result": "holds", "violation_lower": 0.0, "violation_upper": 0.0,
+                                "proven_share": 1.0}
+                               for v in summary["verification"]]
+    (certified / "summary.json").write_text(json.dumps(summary))
+    real = aquashield.sim_fmu.evaluate.evaluate_policy
+
+    def steered(policy, scenario="test", episodes=48, seed=0, shield=None):
+        out = real(policy, scenario, episodes, seed, shield=shield)
+        rank = {first: 3, certified / "policy.onnx": 2}.get(Path(policy), 0)
+        return {**out, "reached": episodes + rank} if scenario == "evaluation" else out
+
+    monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
+    prov = ship(ShipConfig([candidates[0], certified], "discrete", tmp_path / "dest", candidates="policy",
+                           eval_episodes=2, test_episodes=2), log=lambda _m: None)
+    assert prov["model"] == relative(certified / "policy.onnx")
+    assert prov["certificate"]["certified"] and prov["certificate"]["least_proven_share"] == 1.0
+    assert list(prov["refused_uncertified"]) == [relative(first)]
+    assert (tmp_path / "dest" / "discrete.onnx").read_bytes() == (certified / "policy.onnx").read_bytes()
+
+
 def test_unusable_runs_are_refused_with_the_fix(runs, tmp_path):
     candidates, _ = runs
     with pytest.raises(ShipError, match=r"trained a discrete policy \(per\), not a continuous one"):
