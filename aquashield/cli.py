@@ -427,7 +427,8 @@ def _add_bench(sub) -> None:
     s.set_defaults(func=_cmd_bench_sim)
 
     bb = bsub.add_parser("bounds", help="sub-boxes bounded per second on one core, by method")
-    bb.add_argument("--policy", default=None, help="feed-forward ONNX policy (default: the shipped policies/discrete.onnx)")
+    bb.add_argument("--policy", default=None,
+                    help="feed-forward ONNX policy (default: the shipped policies/discrete.onnx)")
     bb.add_argument("--properties", default=None,
                     help="property file whose first box is sampled (default: the paper's for the policy's kind)")
     bb.add_argument("--widths", default="0.25,0.125,0.0625",

@@ -148,7 +148,8 @@ class Chain:
                 continue
             r = relax[i]
             monotone = bool((r.a_lo >= 0).all() and (r.a_up >= 0).all())
-            if monotone and L.ndim == 2 and i > 0 and self.steps[i - 1].affine and self.steps[i - 1].W.shape[1] < 2 * L.shape[0]:
+            prev = self.steps[i - 1] if i > 0 else None
+            if monotone and L.ndim == 2 and prev is not None and prev.affine and prev.W.shape[1] < 2 * L.shape[0]:
                 # fused when its (d, B, n_in) products are smaller than the (K, B, d) coefficients
                 L, bias, err = self._fused(i, L, bias, err, r, lo, hi, vals)
                 i -= 2

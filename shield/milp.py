@@ -94,11 +94,11 @@ def decide_box(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, 
             row += d
             continue
         pl, pu = next(pre_iter)
-        l = pl[0] - BOUND_SLACK * (1 + np.abs(pl[0]))
+        lb = pl[0] - BOUND_SLACK * (1 + np.abs(pl[0]))
         u = pu[0] + BOUND_SLACK * (1 + np.abs(pu[0]))
         for i in range(d):
             z, h = a + i, b + i
-            if l[i] >= 0:  # active: h = z
+            if lb[i] >= 0:  # active: h = z
                 r_idx += [row, row]
                 c_idx += [h, z]
                 v_dat += [1.0, -1.0]
@@ -108,9 +108,9 @@ def decide_box(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, 
             elif u[i] <= 0:  # dead: h = 0 (its bounds say so)
                 var_lo[-1][i], var_hi[-1][i] = 0.0, 0.0
             else:
-                bin_rows.append((h, z, float(l[i]), float(u[i]), len(binaries)))
+                bin_rows.append((h, z, float(lb[i]), float(u[i]), len(binaries)))
                 binaries.append(h)
-        var_lo[-1] = np.where(l >= 0, var_lo[-1], np.maximum(var_lo[-1], 0.0))
+        var_lo[-1] = np.where(lb >= 0, var_lo[-1], np.maximum(var_lo[-1], 0.0))
     n_bin = len(binaries)
     t_var = n_cont + n_bin
     for h, z, l_i, u_i, j in bin_rows:

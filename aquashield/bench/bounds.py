@@ -3,9 +3,11 @@
 Random sub-boxes of a policy's first property box, a given share of it wide in every input,
 are bounded with one BLAS thread by each method, in the same run:
 
-- ``interval``, ``crown``: the batched chain bounds of :mod:`aquashield.shield.chain`
-  (``crown`` is the verifier's symbolic method on feed-forward policies), ``batch`` boxes
-  per call;
+- ``interval``, ``crown-ibp``, ``crown``: the batched chain bounds of
+  :mod:`aquashield.shield.chain` (interval arithmetic; back-substitution from the output
+  with interval pre-activation bounds; back-substitution for every layer too: the
+  verifier's symbolic method applies them in that order to the boxes still undecided),
+  ``batch`` boxes per call;
 - ``sweep``: the generic operator sweep of :mod:`aquashield.shield.bounds` (forward symbolic
   and back-substitution), ``batch`` boxes per call;
 - ``sweep, one box``: the same, one box per call.
@@ -68,12 +70,16 @@ def run(policy: Path, properties: Path, widths: tuple[float, ...] = (0.25, 0.125
                 r = chain.crown(a, b)
                 return r.lower, r.upper
 
+            def crown_ibp(a=lo, b=hi):
+                r = chain.crown(a, b, intermediate="interval")
+                return r.lower, r.upper
+
             def interval(a=lo, b=hi):
                 r = chain.interval_bounds(a, b)
                 return r.lower, r.upper
 
-            methods = [("interval", interval, batch), ("crown", crown, batch), ("sweep", sweep, batch),
-                       ("sweep, one box", lambda: sweep(one_lo, one_hi), 1)]
+            methods = [("interval", interval, batch), ("crown-ibp", crown_ibp, batch), ("crown", crown, batch),
+                       ("sweep", sweep, batch), ("sweep, one box", lambda a=one_lo, b=one_hi: sweep(a, b), 1)]
             for name, fn, n in methods:
                 rate = _rate(fn, n, seconds if n > 1 else seconds / 2, rounds if n > 1 else 1)
                 gl, gu = fn() if n > 1 else sweep()
