@@ -23,7 +23,8 @@ import numpy as np
 from aquashield.core.backend import LOCAL, Backend
 from aquashield.core.index import Label
 from aquashield.shield.bounds import backsub_values, interval_bounds
-from aquashield.shield.chain import Chain
+from aquashield.shield.chain import Chain, is_relu_chain
+from aquashield.shield.milp import decide_box
 from aquashield.shield.network import Network
 from aquashield.shield.spec import Spec
 
@@ -50,6 +51,12 @@ class BatchResult:
     """(B,) dimension to bisect for unknown boxes."""
     counterexample: np.ndarray | None
     """A float64 point (in some box) whose output satisfies the unsafe condition, if found."""
+    deciders: np.ndarray | None = None
+    """(B,) index into :data:`DECIDERS` of the bound that decided each box (0 for unknown ones)."""
+
+
+DECIDERS = ("interval", "crown-ibp", "crown", "sweep", "milp")
+"""What decides a box: interval bounds, CROWN-IBP, CROWN, the generic operator sweep, MILP."""
 
 
 _SPEC_NETS: dict[tuple[int, int], tuple] = {}
@@ -108,7 +115,8 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     else:
         gl, gu = interval_bounds(snet, lo, hi)
     labels, best_row = _labels(gl, gu, rows)
-    coef = None
+    deciders = np.zeros(B, np.uint8)
+    coef = milp_cex = None
     if method is Method.SYMBOLIC and (labels == Label.UNKNOWN).any():
         coef = np.zeros((B, n))
         # cheaper bounds first: each stage bounds only the boxes the previous ones left undecided
@@ -127,10 +135,15 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
             gl[idx], gu[idx] = np.maximum(gl[idx], sl), np.minimum(gu[idx], su)
             labels, best_row = _labels(gl, gu, rows)
             coef[idx] = A[np.arange(len(idx)), best_row[idx]]
+            deciders[idx[labels[idx] != Label.UNKNOWN]] = DECIDERS.index({"interval": "crown-ibp"}.get(stage, stage))
+        if chain is not None and is_relu_chain(chain) and (labels == Label.UNKNOWN).any():
+            before = labels
+            labels, milp_cex = _complete(chain, rows, lo, hi, labels, b, idx)
+            deciders[(before == Label.UNKNOWN) & (labels != Label.UNKNOWN)] = DECIDERS.index("milp")
     unknown = labels == Label.UNKNOWN
     width = hi - lo
     split = np.zeros(B, np.intp)
-    cex = None
+    cex = milp_cex
     if unknown.any():
         idx = np.flatnonzero(unknown)
         # Smear: |coefficient of x_j| in the row's lower bound, times the width of x_j.
@@ -138,14 +151,14 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
         score = np.abs(c) * width[idx]
         score = np.where(width[idx] > 0, score + 1e-300 * width[idx], -1.0)
         split[idx] = score.argmax(axis=1)
-        if search:
+        if search and cex is None:
             cex = _search(snet, rows, lo[idx], hi[idx], c)
             if cex is None and chain is not None:
                 # the most promising boxes first: the lowest upper bound of a clause's largest row
                 promise = np.min([gu[idx][:, r].max(axis=1) for r in rows], axis=0)
                 pick = idx[np.argsort(promise)[:ATTACK_BOXES]]
                 cex = _attack(chain, rows, lo[pick], hi[pick])
-    return BatchResult(labels, split, cex)
+    return BatchResult(labels, split, cex, deciders)
 
 
 def _finite_gradient(snet: Network, lo: np.ndarray, hi: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -182,6 +195,36 @@ def _search(snet: Network, rows: list[slice], lo: np.ndarray, hi: np.ndarray, co
         if hit.any():
             return pts[np.flatnonzero(hit)[0]].copy()
     return None
+
+
+MILP_MAX_BINARIES = 24
+"""Undecided boxes with at most this many unstable ReLUs are decided by MILP
+(:mod:`aquashield.shield.milp`) instead of being split further."""
+MILP_NODES = 5000
+"""Branch-and-bound nodes one such MILP may use: a work limit, so that what it decides does
+not depend on the machine's speed (the result of a verification is a function of its inputs)."""
+MILP_TIME_S = 30.0
+"""Time limit of one such MILP, a safety net behind the node limit."""
+
+
+def _complete(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, labels: np.ndarray, bounds,
+              idx: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Decides the undecided boxes whose CROWN bounds (``bounds``, computed for the boxes
+    ``idx``) leave few unstable ReLUs, by MILP; returns the labels and a candidate
+    counterexample (confirmed in float64) if one was found."""
+    unstable = sum(((pl < 0) & (pu > 0)).sum(axis=1) for pl, pu in bounds.pre)  # (len(idx),)
+    labels = labels.copy()
+    cex = None
+    for k, i in enumerate(idx):
+        if labels[i] != Label.UNKNOWN or unstable[k] > MILP_MAX_BINARIES:
+            continue
+        pre = [(pl[k:k + 1], pu[k:k + 1]) for pl, pu in bounds.pre]
+        r = decide_box(chain, rows, lo[i], hi[i], MILP_TIME_S, pre=pre, node_limit=MILP_NODES)
+        if r.holds:
+            labels[i] = Label.HOLDS
+        elif r.holds is False and cex is None:
+            cex = r.point
+    return labels, cex
 
 
 ATTACK_BOXES = 64
@@ -225,6 +268,8 @@ class Tree:
     left: list[int] = field(default_factory=list)
     label: list[int] = field(default_factory=list)
     depth: list[int] = field(default_factory=list)
+    decider: list[int] = field(default_factory=list)
+    """Per node, the index into :data:`DECIDERS` of what decided it (0 for undecided nodes)."""
 
     def leaves(self):
         """Yields (node, lo, hi, Label) for every leaf, by descending from the roots."""
@@ -248,6 +293,7 @@ class Tree:
         self.left.append(-1)
         self.label.append(int(Label.UNKNOWN))
         self.depth.append(depth)
+        self.decider.append(0)
         return len(self.label) - 1
 
 
@@ -283,6 +329,8 @@ class Result:
     timed_out: bool
     estimate: Estimate | None = None
     """Sampled violation inside the unknown leaves (:mod:`aquashield.shield.estimate`), when asked for."""
+    decided_by: dict[str, int] = field(default_factory=dict)
+    """Decided leaves by what decided them (:data:`DECIDERS`)."""
 
 
 def _volume(lo: np.ndarray, hi: np.ndarray) -> float:
@@ -337,10 +385,12 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
             for ch, res in zip(chunks, results, strict=True):
                 if res.counterexample is not None and cex is None and (confirm is None or confirm(res.counterexample)):
                     cex = res.counterexample
-                for (node, lo, hi), lab, dim in zip(ch, res.labels, res.split_dims, strict=True):
+                deciders = res.deciders if res.deciders is not None else np.zeros(len(ch), np.uint8)
+                for (node, lo, hi), lab, dim, how in zip(ch, res.labels, res.split_dims, deciders, strict=True):
                     frac = 0.5 ** tree.depth[node] * vols[root_of[node]] / total
                     if lab != Label.UNKNOWN:
                         tree.label[node] = int(lab)
+                        tree.decider[node] = int(how)
                         decided_vol[Label(lab)] += frac
                         continue
                     if tree.depth[node] >= max_depth or hi[dim] <= lo[dim]:
@@ -368,6 +418,10 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
     for lab in tree.label:
         if lab != Label.SPLIT:
             counts[Label(lab).name.lower()] += 1
+    decided_by: dict[str, int] = {}
+    for lab, how in zip(tree.label, tree.decider, strict=True):
+        if lab in (Label.HOLDS, Label.VIOLATED):
+            decided_by[DECIDERS[how]] = decided_by.get(DECIDERS[how], 0) + 1
     v_lo = decided_vol[Label.VIOLATED]
     v_hi = 1.0 - decided_vol[Label.HOLDS]
     if cex is not None:
@@ -381,7 +435,7 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
     else:
         outcome = Outcome.UNKNOWN
     return Result(spec.name, outcome, v_lo, max(v_hi, v_lo), None if cex is None else [float(v) for v in cex],
-                  counts, time.perf_counter() - t0, method.name.lower(), tree, timed_out)
+                  counts, time.perf_counter() - t0, method.name.lower(), tree, timed_out, decided_by=decided_by)
 
 
 def _node_centre(tree: Tree, node: int) -> np.ndarray:

@@ -47,8 +47,10 @@ class MilpResult:
 
 
 def decide_box(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, time_limit_s: float = 10.0,
-               pre: list[tuple[np.ndarray, np.ndarray]] | None = None) -> MilpResult:
-    """Decides one box (lo, hi: (n,)) of a ReLU chain whose outputs are the spec rows."""
+               pre: list[tuple[np.ndarray, np.ndarray]] | None = None, node_limit: int | None = None) -> MilpResult:
+    """Decides one box (lo, hi: (n,)) of a ReLU chain whose outputs are the spec rows;
+    ``pre``: the bounds of each ReLU's input on the box (default: the chain's CROWN bounds);
+    ``node_limit``: a work limit for each solve beside the time limit."""
     from scipy.optimize import Bounds, LinearConstraint, milp
     from scipy.sparse import coo_array
 
@@ -159,7 +161,8 @@ def decide_box(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, 
         A = coo_array((vd, (ri, ci)), shape=(rr, t_var + 1)).tocsr()
         left = max(0.1, time_limit_s - (time.perf_counter() - t0))
         res = milp(cost, constraints=LinearConstraint(A, cl, ch), integrality=integrality,
-                   bounds=Bounds(lo_all, hi_all), options={"time_limit": left, "disp": False})
+                   bounds=Bounds(lo_all, hi_all),
+                   options={"time_limit": left, "disp": False, **({"node_limit": node_limit} if node_limit else {})})
         dual = getattr(res, "mip_dual_bound", None)
         if res.x is not None and res.fun <= margin:
             point = np.clip(res.x[:chain.n], lo, hi)

@@ -58,7 +58,8 @@ class VerifyConfig:
 def result_json(res: Result) -> dict:
     return {"property": res.spec, "result": res.outcome.name.lower(), "violation_lower": res.violation_lower,
             "violation_upper": res.violation_upper, "counterexample": res.counterexample, "boxes": res.boxes,
-            "seconds": round(res.seconds, 3), "method": res.method, "timed_out": res.timed_out,
+            "seconds": round(res.seconds, 3), "method": res.method, "decided_by": res.decided_by,
+            "timed_out": res.timed_out,
             "violation_estimate": None if res.estimate is None else res.estimate.as_json()}
 
 

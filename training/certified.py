@@ -23,7 +23,8 @@ to 1 (the whole box) over the first ``ramp_fits`` fits. A discrete property (for
 actions) asks, for every forbidden action, that some allowed action's value beat it by the
 margin over the whole sub-box; a continuous one (violation clauses ``c . y <= d`` over the
 motor powers ``y = low + span * sigmoid(z)``) that every clause be refuted by the margin,
-with ``y`` bounded through the sigmoid's monotonicity.
+with ``y`` bounded through the sigmoid's monotonicity (its gradient leaked, so that a
+saturated bound is still moved).
 """
 
 from __future__ import annotations
@@ -114,6 +115,17 @@ def lower_bound(layers: Layers, lo: torch.Tensor, hi: torch.Tensor, C: torch.Ten
     return torch.maximum(interval_bounds(layers, lo, hi, C)[0], crown_ibp_lower(layers, lo, hi, C))
 
 
+SIGMOID_LEAK = 0.05
+"""The slope added to the sigmoid's gradient (not to its value) in the continuous hinge."""
+
+
+def _sigmoid(z: torch.Tensor) -> torch.Tensor:
+    """The sigmoid, whose gradient never vanishes: its value is exact (the hinge measures the
+    true shortfall of the bounds), its derivative is the sigmoid's plus ``SIGMOID_LEAK``, so
+    that bounds far out in the saturated tails are still pulled back in."""
+    return torch.sigmoid(z) + SIGMOID_LEAK * (z - z.detach())
+
+
 @dataclass(frozen=True)
 class CertifiedConfig:
     weight: float = 0.0
@@ -197,7 +209,7 @@ class CertifiedLoss:
         cl = crown_ibp_lower(layers, lo, hi, torch.eye(zl.shape[1]))
         cu = -crown_ibp_lower(layers, lo, hi, -torch.eye(zl.shape[1]))
         zl, zu = torch.maximum(zl, cl), torch.minimum(zu, cu)
-        yl, yu = self.low + self.span * torch.sigmoid(zl), self.low + self.span * torch.sigmoid(zu)
+        yl, yu = self.low + self.span * _sigmoid(zl), self.low + self.span * _sigmoid(zu)
         out = torch.zeros(lo.shape[0])
         for c in self.props[k].clauses:
             C, d = torch.as_tensor(c.C, dtype=torch.float32), torch.as_tensor(c.d, dtype=torch.float32)
