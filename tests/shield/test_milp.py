@@ -9,7 +9,7 @@ from aquashield.shield.bab import Method, _spec_net, decide_batch
 from aquashield.shield.chain import Chain
 from aquashield.shield.milp import decide_box
 from aquashield.shield.network import load_onnx
-from aquashield.shield.spec import argmax_clauses, Spec
+from aquashield.shield.spec import Spec, argmax_clauses
 from tests.shield.nets import mlp
 
 
