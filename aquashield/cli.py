@@ -263,6 +263,15 @@ def _cmd_bench_bounds(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_bracket(args: argparse.Namespace) -> int:
+    from aquashield.bench.bracket import run, table
+    from aquashield.policies import model as policy_path
+
+    policy = Path(args.policy) if args.policy else policy_path("baselines/rainbow")
+    print(table(run(policy, Path(args.out), args.timeout, args.workers)))
+    return 0
+
+
 def _cmd_bench_verify(args: argparse.Namespace) -> int:
     from aquashield.bench.verify import run
     from aquashield.shield.bab import Method
@@ -437,6 +446,15 @@ def _add_bench(sub) -> None:
     bb.add_argument("--seconds", type=float, default=1.0, help="least duration of each timing (default: 1)")
     bb.add_argument("--rounds", type=_positive_int, default=3, help="timings per figure, the best kept (default: 3)")
     bb.set_defaults(func=_cmd_bench_bounds)
+
+    bk = bsub.add_parser("bracket", help="the violation bracket of a property with 10 fixed and 7 free inputs")
+    bk.add_argument("--policy", default=None,
+                    help="feed-forward discrete ONNX policy (default: the shipped policies/baselines/rainbow.onnx)")
+    bk.add_argument("--timeout", type=float, default=60.0, help="verification seconds (default: 60)")
+    bk.add_argument("--workers", type=_positive_int, default=2, help="verifier processes (default: 2)")
+    bk.add_argument("--out", default="bench_output/bracket", help="folder for the VNN-LIB file (default: "
+                    "bench_output/bracket)")
+    bk.set_defaults(func=_cmd_bench_bracket)
 
     bv = bsub.add_parser("verify", help="completeness on the VNN-COMP suites (ACAS Xu, cartpole)")
     bv.add_argument("--timeout", type=float, default=60.0, help="seconds per instance (default: 60)")
