@@ -225,10 +225,11 @@ def _check_name_and_timeout(name: str, verify_timeout_s: float) -> None:
 
 
 def _test_both(cfg: ShipConfig, model: Path, index: Path, log) -> tuple[dict, dict]:
+    from aquashield.runtime.lookahead import LookaheadConfig
     from aquashield.sim_fmu.evaluate import evaluate_policy
 
     test = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed)
-    shielded = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed, shield=index)
+    shielded = evaluate_policy(model, "test", cfg.test_episodes, cfg.seed, shield=index, lookahead=LookaheadConfig())
     log(f"test scenario: {test['reached']}/{cfg.test_episodes} targets unshielded, {shielded['reached']} shielded "
         f"({shielded['interventions']} interventions)")
     return test, shielded
@@ -333,7 +334,8 @@ def _test_records(cfg: ShipConfig, test: dict, shielded: dict) -> dict:
         "test_scenario_targets_shielded_env": {
             **{k: v for k, v in shielded.items() if k != "steps"},
             "how": (f"aquashield.sim_fmu.evaluate.evaluate_policy(policy, 'test', {cfg.test_episodes}, "
-                    f"seed={cfg.seed}, shield=index): every decision through aquashield.runtime.guard.ShieldGuard, "
+                    f"seed={cfg.seed}, shield=index, lookahead=LookaheadConfig()): both shield layers as the daemon "
+                    "flies them (the properties through aquashield.runtime.guard.ShieldGuard, then the lookahead), "
                     "the leg brake as leg_brake; "
                     "each episode also flown unshielded from the same snapshot (unshielded_paired, "
                     "shield_caused_collisions, shield_prevented_collisions)")},

@@ -16,6 +16,7 @@ import pytest
 
 from aquashield.core.files import relative
 from aquashield.core.index import load_index
+from aquashield.runtime.lookahead import LookaheadConfig
 from aquashield.shield.spec import load_decision_properties
 from aquashield.sim_fmu.evaluate import evaluate_policy
 from aquashield.training.nets import Arch
@@ -68,7 +69,8 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     assert on_disk == prov and prov["run_by"] == "pytest" and prov["algorithm"] == "per"
     test = evaluate_policy(dest / "discrete.onnx", "test", 4, 0)
     assert prov["test_scenario_targets_unshielded_env"]["reached"] == test["reached"]
-    shielded = evaluate_policy(dest / "discrete.onnx", "test", 4, 0, shield=dest / "discrete.shield")
+    shielded = evaluate_policy(dest / "discrete.onnx", "test", 4, 0, shield=dest / "discrete.shield",
+                               lookahead=LookaheadConfig())  # both layers, as the daemon flies them
     shielded.pop("steps")
     brake = {"angle_deg": 60.0, "stop_speed_mps": 0.3, "max_s": 3.0}  # the vehicle's leg brake, as it flew
     assert prov["test_scenario_targets_shielded_env"] == {**shielded, "leg_brake": brake, "how": ANY}
@@ -92,8 +94,8 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
     target = _models(run)[1]
     real = aquashield.sim_fmu.evaluate.evaluate_policy
 
-    def steered(policy, scenario="test", episodes=48, seed=0, shield=None):
-        out = real(policy, scenario, episodes, seed, shield=shield)
+    def steered(policy, scenario="test", episodes=48, seed=0, shield=None, **kw):
+        out = real(policy, scenario, episodes, seed, shield=shield, **kw)
         return {**out, "reached": episodes + 1} if Path(policy) == target else out
 
     monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
@@ -164,8 +166,8 @@ def test_an_uncertified_best_candidate_gives_way_to_the_next_certified_one(runs,
     (certified / "summary.json").write_text(json.dumps(summary))
     real = aquashield.sim_fmu.evaluate.evaluate_policy
 
-    def steered(policy, scenario="test", episodes=48, seed=0, shield=None):
-        out = real(policy, scenario, episodes, seed, shield=shield)
+    def steered(policy, scenario="test", episodes=48, seed=0, shield=None, **kw):
+        out = real(policy, scenario, episodes, seed, shield=shield, **kw)
         rank = {first: 3, certified / "policy.onnx": 2}.get(Path(policy), 0)
         return {**out, "reached": episodes + rank} if scenario == "evaluation" else out
 
@@ -242,7 +244,8 @@ def test_reshield_verifies_the_installed_model_against_the_properties_as_they_ar
     assert before["verification"] == old["verification"]
     assert before["test_scenario_targets_shielded_env"] == old["test_scenario_targets_shielded_env"]
     assert prov["command"] == old["command"] and prov["onnx_sha256"] == old["onnx_sha256"]
-    shielded = evaluate_policy(dest / "continuous.onnx", "test", 3, 0, shield=dest / "continuous.shield")
+    shielded = evaluate_policy(dest / "continuous.onnx", "test", 3, 0, shield=dest / "continuous.shield",
+                               lookahead=LookaheadConfig())
     shielded.pop("steps")
     assert prov["test_scenario_targets_shielded_env"] == {**shielded, "how": ANY}
     assert [v["property"] for v in prov["verification"]] == ["theta0", "theta1", "theta2"]
