@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 from fmpy.validation import validate_fmu
 
 EXE = [sys.executable, "-m", "aquashield.cli"]
@@ -87,6 +88,29 @@ def test_bench_sim_prints_all_four_figures_and_the_ratio():
     for label in ("(a) C harness", "(b) Python fast path, N=1", "(c) Python fast path, N=8", "(d) vector env",
                   "ratio (d)/(a)"):
         assert label in out.stdout
+
+
+def test_bench_bounds_prints_every_method_beside_the_one_box_sweep():
+    out = run("bench", "bounds", "--widths", "0.25", "--batch", "32", "--seconds", "0.05", "--rounds", "1")
+    assert out.returncode == 0, out.stderr
+    rows = [line.split() for line in out.stdout.splitlines() if line.strip().startswith("0.25")]
+    assert [r[1] for r in rows] == ["interval", "crown-ibp", "crown", "sweep", "sweep,"]
+    assert rows[-1][-2] == "1.0x" and all(float(r[-3]) > 0 for r in rows)  # boxes/s, x one box, decided
+
+
+def test_bench_bracket_builds_a_property_the_verifier_reads_with_seven_free_inputs(tmp_path):
+    from aquashield.bench.bracket import FREE, build
+    from aquashield.policies import model
+    from aquashield.shield.spec import load_vnnlib
+
+    path, share = build(model("baselines/rainbow"), tmp_path / "b.vnnlib")
+    spec = load_vnnlib(path, 17, 7)
+    lo, hi = spec.boxes[0]
+    assert sorted(np.flatnonzero(hi > lo).tolist()) == sorted(FREE)
+    assert 0.3 < share < 0.5
+    out = run("bench", "bracket", "--timeout", "3", "--workers", "1", "--out", str(tmp_path / "o"))
+    assert out.returncode == 0, out.stderr
+    assert "7 free inputs" in out.stdout and "inside the bracket" in out.stdout
 
 
 def test_train_runs_as_a_process_and_refuses_bad_requests(tmp_path):
