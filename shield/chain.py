@@ -306,14 +306,16 @@ class Chain:
                     slopes.append(s.act.df(v))
                 v = s.act.evaluate([v])
         m = self.steps[-1].W.shape[0]
-        J = np.broadcast_to(np.eye(m), (v.shape[0], m, m))
+        P = v.shape[0]
+        J = np.tile(np.eye(m), (P, 1))  # (P m, m): each point's rows stacked, one matrix product a step
         k = len(slopes)
         for s in reversed(self.steps):
             if s.affine:
                 J = J @ s.W
             else:
                 k -= 1
-                J = J * slopes[k][:, None, :]
+                J = (J.reshape(P, m, -1) * slopes[k][:, None, :]).reshape(P * m, -1)
+        J = J.reshape(P, m, -1)
         return v, J
 
 
