@@ -14,8 +14,8 @@ boxes is bounded as follows:
    map, down to the input box. The relaxations are the operators' own
    (:meth:`Activation.relax <aquashield.shield.ops.Activation.relax>`), made from the
    tightest bounds known, so ReLU's triangle with the adaptive lower slope and the
-   sigmoid's and tanh's chord and tangent lines. Wide layers are bounded ``neuron_chunk``
-   neurons at a time;
+   sigmoid's and tanh's chord and tangent lines. A layer's lower and upper bounds are one
+   pass (the rows of ``W`` and ``-W``), wide layers in passes of ``neuron_chunk`` rows;
 3. the output by the same back-substitution.
 
 Coefficients that do not depend on the box (the affine maps between the output and the
@@ -240,14 +240,15 @@ class Chain:
                 l0, u0 = vals[j]
                 W, b = self.steps[j].W, self.steps[j].b
                 lows, ups = [], []
-                for a in range(0, W.shape[0], neuron_chunk):
-                    Wc, bc = W[a:a + neuron_chunk], b[a:a + neuron_chunk]
+                for a in range(0, W.shape[0], max(1, neuron_chunk // 2)):
+                    Wc, bc = W[a:a + max(1, neuron_chunk // 2)], b[a:a + max(1, neuron_chunk // 2)]
                     K = Wc.shape[0]
-                    e0 = gamma(2) * np.broadcast_to(np.abs(bc), (B, K))
-                    lw, _ = self._backward(j, Wc, np.broadcast_to(bc, (B, K)), e0, lo, hi, vals, relax)
-                    nu, _ = self._backward(j, -Wc, np.broadcast_to(-bc, (B, K)), e0, lo, hi, vals, relax)
-                    lows.append(lw)
-                    ups.append(-nu)
+                    both = np.concatenate([bc, -bc])  # lower bounds of z and of -z in one pass
+                    e0 = gamma(2) * np.broadcast_to(np.abs(both), (B, 2 * K))
+                    lw, _ = self._backward(j, np.concatenate([Wc, -Wc]), np.broadcast_to(both, (B, 2 * K)), e0, lo,
+                                           hi, vals, relax)
+                    lows.append(lw[:, :K])
+                    ups.append(-lw[:, K:])
                 lw, uw = np.concatenate(lows, axis=1), np.concatenate(ups, axis=1)
                 nl = np.maximum(l0, lw)
                 vals[j] = (nl, np.maximum(np.minimum(u0, uw), nl))
