@@ -65,12 +65,13 @@ def run(policy: Path, out_dir: Path, timeout_s: float = 60.0, workers: int = 2) 
     return {"policy": str(policy), "property": str(spec), "free_inputs": len(FREE), "sampled_share": sampled,
             "violation_lower": res.violation_lower, "violation_upper": res.violation_upper,
             "width": res.violation_upper - res.violation_lower, "boxes": res.boxes, "decided_by": res.decided_by,
-            "seconds": round(time.perf_counter() - t0, 1), "timeout_s": timeout_s}
+            "seconds": round(res.seconds, 1), "wall_s": round(time.perf_counter() - t0, 1), "timeout_s": timeout_s}
 
 
 def table(r: dict) -> str:
     inside = r["violation_lower"] <= r["sampled_share"] <= r["violation_upper"]
     return (f"{r['policy']}: {r['free_inputs']} free inputs, sampled violation {100 * r['sampled_share']:.2f} %\n"
             f"bracket [{100 * r['violation_lower']:.2f} %, {100 * r['violation_upper']:.2f} %], width "
-            f"{100 * r['width']:.2f} points, in {r['seconds']:.0f} s (budget {r['timeout_s']:g} s); sampled share "
+            f"{100 * r['width']:.2f} points, verified in {r['seconds']:.0f} s (budget {r['timeout_s']:g} s; "
+            f"{r['wall_s']:.0f} s with the property's construction and the sampled estimate); sampled share "
             f"{'inside' if inside else 'OUTSIDE'} the bracket\nboxes {r['boxes']}, decided by {r['decided_by']}")
