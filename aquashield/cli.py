@@ -490,7 +490,8 @@ def _add_bench(sub) -> None:
     bb.add_argument("--rounds", type=_positive_int, default=3, help="interleaved rounds, medians reported (default: 3)")
     bb.add_argument("--workers", type=_positive_int, default=2, help="processes, batches per round (default: 2)")
     bb.add_argument("--property", type=_non_negative_int, default=0, help="paper_discrete property (default: 0)")
-    bb.add_argument("--policy", help="discrete ONNX policy to verify (default: the shipped policies/discrete.onnx)")
+    bb.add_argument("--policy",
+                    help="discrete ONNX policy to verify (default: the shipped policies/baselines/rainbow.onnx)")
     bb.add_argument("--ray-address", default=None, help="Ray cluster to join; default: a local Ray instance")
     bb.set_defaults(func=_cmd_bench_backends)
     bc = bsub.add_parser("collisions", help="collision anatomy: how policies collide, from the 3 s before each "

@@ -22,7 +22,9 @@ from aquashield.shield.network import load_onnx
 from aquashield.shield.spec import PROPERTY_DIR, load_spec
 from aquashield.shield.verify import extend_with_state_invariant
 
-POLICY = policies.model("discrete")
+POLICY = policies.model("baselines/rainbow")
+"""A feed-forward policy the verifier does not decide at the root (the certified students are
+proven in one sub-box), so that the batches have work."""
 PROPERTIES = PROPERTY_DIR / "paper_discrete.toml"
 
 

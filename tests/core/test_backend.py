@@ -29,7 +29,7 @@ from aquashield.shield.spec import load_spec
 from aquashield.shield.verify import extend_with_state_invariant
 
 ROOT = Path(__file__).resolve().parents[2]
-POLICY = ROOT / "policies" / "discrete.onnx"
+POLICY = ROOT / "policies" / "baselines" / "rainbow.onnx"  # not proven at the root: the batches have work
 PROPERTIES = ROOT / "shield" / "properties" / "paper_discrete.toml"
 RAY = Backend("ray")
 

@@ -62,9 +62,11 @@ def test_shipped_policy_still_reaches_its_recorded_success_rate(name, shielded):
     key = "test_scenario_targets_shielded_env" if shielded else "test_scenario_targets_unshielded_env"
     prov = json.loads((POLICIES / f"{name}.provenance.json").read_text())[key]
     from aquashield.core.contract import LegBrake
+    from aquashield.runtime.lookahead import LookaheadConfig
 
     brake = LegBrake(**prov["leg_brake"]) if "leg_brake" in prov else None  # as it was measured
+    lookahead = LookaheadConfig(**prov["lookahead"]) if prov.get("lookahead") else None  # the layers it flew
     r = evaluate_policy(POLICIES / f"{name}.onnx", "test", prov["episodes"], 0,
-                        shield=POLICIES / f"{name}.shield" if shielded else None, leg_brake=brake)
+                        shield=POLICIES / f"{name}.shield" if shielded else None, leg_brake=brake, lookahead=lookahead)
     # identical on the machine that shipped it; another libm may fork a trajectory
     assert abs(r["reached"] - prov["reached"]) <= max(3, prov["episodes"] // 30), (r, prov)
