@@ -197,14 +197,15 @@ def _search(snet: Network, rows: list[slice], lo: np.ndarray, hi: np.ndarray, co
     return None
 
 
-MILP_MAX_BINARIES = 24
+MILP_MAX_BINARIES = 12
 """Undecided boxes with at most this many unstable ReLUs are decided by MILP
 (:mod:`aquashield.shield.milp`) instead of being split further."""
 MILP_NODES = 5000
 """Branch-and-bound nodes one such MILP may use: a work limit, so that what it decides does
 not depend on the machine's speed (the result of a verification is a function of its inputs)."""
-MILP_TIME_S = 30.0
+MILP_TIME_S = 5.0
 """Time limit of one such MILP, a safety net behind the node limit."""
+
 
 
 def _complete(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, labels: np.ndarray, bounds,
@@ -215,8 +216,10 @@ def _complete(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, l
     unstable = sum(((pl < 0) & (pu > 0)).sum(axis=1) for pl, pu in bounds.pre)  # (len(idx),)
     labels = labels.copy()
     cex = None
-    for k, i in enumerate(idx):
-        if labels[i] != Label.UNKNOWN or unstable[k] > MILP_MAX_BINARIES:
+    # a criterion of the box alone: which boxes a MILP decides does not depend on the batching
+    for k in np.flatnonzero(unstable <= MILP_MAX_BINARIES):
+        i = idx[k]
+        if labels[i] != Label.UNKNOWN:
             continue
         pre = [(pl[k:k + 1], pu[k:k + 1]) for pl, pu in bounds.pre]
         r = decide_box(chain, rows, lo[i], hi[i], MILP_TIME_S, pre=pre, node_limit=MILP_NODES)
