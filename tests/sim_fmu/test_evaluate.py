@@ -48,10 +48,19 @@ def test_a_guard_that_never_intervenes_changes_nothing(monkeypatch):
     assert shielded["shield_prevented_collisions"] == 0
 
 
-def test_the_real_guard_intervenes_on_the_test_scenario():
-    # The shipped student obeys the properties nearly everywhere: 2 interventions in 3600 episodes
-    # over seeds 0-11, the first in seed 2's 119th episode.
-    r = evaluate_policy(POLICIES / "discrete.onnx", "test", 119, 2, shield=POLICIES / "discrete.shield")
+UNCERTIFIED = Path(__file__).parent / "data" / "uncertified_student.onnx"
+"""The discrete student shipped before certified training: it breaks the properties where a
+flight rarely goes (the certified one now shipped never does, so its guard never intervenes)."""
+
+
+def test_the_real_guard_intervenes_on_the_test_scenario(tmp_path):
+    # 2 interventions in 3600 episodes over seeds 0-11, the first in seed 2's 119th episode.
+    from aquashield.shield.spec import PROPERTY_DIR
+    from aquashield.shield.verify import VerifyConfig, run_verify
+
+    index = tmp_path / "uncertified.shield"
+    run_verify(VerifyConfig(UNCERTIFIED, PROPERTY_DIR / "paper_discrete.toml", 2.0, 1, index=index, samples=0))
+    r = evaluate_policy(UNCERTIFIED, "test", 119, 2, shield=index)
     assert r["shield_repair"] == "nearest"  # the runtime's default, recorded with the figures
     assert r["interventions"] > 0 and r["decisions"] > r["episodes"]
     assert 0 <= r["collisions_after_intervention"] <= r["collisions"]
