@@ -120,13 +120,13 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     if method is Method.SYMBOLIC and (labels == Label.UNKNOWN).any():
         coef = np.zeros((B, n))
         # cheaper bounds first: each stage bounds only the boxes the previous ones left undecided
-        stages = ("interval", "crown") if chain is not None else ("sweep",)
-        for stage in stages:
+        stages = (("interval", "crown-ibp"), ("crown", "crown")) if chain is not None else ((None, "sweep"),)
+        for intermediate, decider in stages:
             idx = np.flatnonzero(labels == Label.UNKNOWN)
             if not len(idx):
                 break
             if chain is not None:
-                b = chain.crown(lo[idx], hi[idx], intermediate=stage)
+                b = chain.crown(lo[idx], hi[idx], intermediate=intermediate)
                 sl, su, A = b.lower, b.upper, b.coef  # A: (b, K, n)
             else:
                 fwd: dict = {}
@@ -135,7 +135,7 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
             gl[idx], gu[idx] = np.maximum(gl[idx], sl), np.minimum(gu[idx], su)
             labels, best_row = _labels(gl, gu, rows)
             coef[idx] = A[np.arange(len(idx)), best_row[idx]]
-            deciders[idx[labels[idx] != Label.UNKNOWN]] = DECIDERS.index({"interval": "crown-ibp"}.get(stage, stage))
+            deciders[idx[labels[idx] != Label.UNKNOWN]] = DECIDERS.index(decider)
         if chain is not None and is_relu_chain(chain) and (labels == Label.UNKNOWN).any():
             before = labels
             labels, milp_cex = _complete(chain, rows, lo, hi, labels, b, idx)

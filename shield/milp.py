@@ -43,7 +43,7 @@ class MilpResult:
     point: np.ndarray | None
     seconds: float
     binaries: int
-    """Unstable ReLUs encoded with a binary variable (the largest over the clauses)."""
+    """Unstable ReLUs encoded with a binary variable."""
 
 
 def decide_box(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, time_limit_s: float = 10.0,
@@ -70,8 +70,7 @@ def decide_box(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, 
     var_lo, var_hi = [lo], [hi]
     r_idx, c_idx, v_dat, c_lo, c_hi = [], [], [], [], []
     row = 0
-    binaries: list[int] = []
-    bin_rows: list[tuple[int, int, float, float, int]] = []  # (h var, z var, l, u, row index base)
+    bin_rows: list[tuple[int, int, float, float, int]] = []  # (h var, z var, l, u, index of its binary)
     pre_iter = iter(pre)
     for k, s in enumerate(chain.steps):
         a, b = int(offs[k]), int(offs[k + 1])  # input block, output block
@@ -110,10 +109,9 @@ def decide_box(chain: Chain, rows: list[slice], lo: np.ndarray, hi: np.ndarray, 
             elif u[i] <= 0:  # dead: h = 0 (its bounds say so)
                 var_lo[-1][i], var_hi[-1][i] = 0.0, 0.0
             else:
-                bin_rows.append((h, z, float(lb[i]), float(u[i]), len(binaries)))
-                binaries.append(h)
+                bin_rows.append((h, z, float(lb[i]), float(u[i]), len(bin_rows)))
         var_lo[-1] = np.where(lb >= 0, var_lo[-1], np.maximum(var_lo[-1], 0.0))
-    n_bin = len(binaries)
+    n_bin = len(bin_rows)
     t_var = n_cont + n_bin
     for h, z, l_i, u_i, j in bin_rows:
         a_var = n_cont + j

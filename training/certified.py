@@ -86,6 +86,17 @@ def interval_bounds(layers: Layers, lo: torch.Tensor, hi: torch.Tensor,
 def crown_ibp_lower(layers: Layers, lo: torch.Tensor, hi: torch.Tensor, C: torch.Tensor | None = None) -> torch.Tensor:
     """CROWN-IBP lower bound of ``C z`` over the boxes (B, K): intervals for the hidden
     layers, one backward relaxation pass for the output."""
+    return _both_lower(layers, lo, hi, C)[1]
+
+
+def lower_bound(layers: Layers, lo: torch.Tensor, hi: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
+    """The tighter of the two sound lower bounds of ``C z`` (B, K)."""
+    return torch.maximum(*_both_lower(layers, lo, hi, C))
+
+
+def _both_lower(layers: Layers, lo: torch.Tensor, hi: torch.Tensor,
+                C: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The interval and the CROWN-IBP lower bounds of ``C z`` (B, K) each, from one interval pass."""
     layers = _fold(layers, C)
     pre = _interval(layers, lo, hi)
     W, b = layers[-1]
@@ -107,12 +118,7 @@ def crown_ibp_lower(layers: Layers, lo: torch.Tensor, hi: torch.Tensor, C: torch
         bias = bias + coef @ bk
         lam = coef @ Wk
     mid, rad = (hi + lo) / 2, (hi - lo) / 2
-    return bias + (lam @ mid[:, :, None])[..., 0] - (lam.abs() @ rad[:, :, None])[..., 0]
-
-
-def lower_bound(layers: Layers, lo: torch.Tensor, hi: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
-    """The tighter of the two sound lower bounds of ``C z`` (B, K)."""
-    return torch.maximum(interval_bounds(layers, lo, hi, C)[0], crown_ibp_lower(layers, lo, hi, C))
+    return pre[-1][0], bias + (lam @ mid[:, :, None])[..., 0] - (lam.abs() @ rad[:, :, None])[..., 0]
 
 
 SIGMOID_LEAK = 0.05
@@ -205,10 +211,10 @@ class CertifiedLoss:
             lb = lower_bound(layers, lo, hi, rows.reshape(F * A, n)).reshape(-1, F, A)
             return torch.relu(m - lb.max(dim=-1).values).sum(-1)
         m = self.cfg.motor_margin
-        zl, zu = interval_bounds(layers, lo, hi)
-        cl = crown_ibp_lower(layers, lo, hi, torch.eye(zl.shape[1]))
-        cu = -crown_ibp_lower(layers, lo, hi, -torch.eye(zl.shape[1]))
-        zl, zu = torch.maximum(zl, cl), torch.minimum(zu, cu)
+        n_z = layers[-1][0].shape[0]
+        eye = torch.eye(n_z)
+        lb = lower_bound(layers, lo, hi, torch.cat([eye, -eye]))  # lower bounds of z and of -z in one pass
+        zl, zu = lb[:, :n_z], -lb[:, n_z:]
         yl, yu = self.low + self.span * _sigmoid(zl), self.low + self.span * _sigmoid(zu)
         out = torch.zeros(lo.shape[0])
         for c in self.props[k].clauses:

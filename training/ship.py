@@ -24,7 +24,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -192,13 +192,11 @@ def ship(cfg: ShipConfig, log=print) -> dict:
                 verified_by = (f"aquashield ship: aquashield.training.train.verify_policy, "
                                f"{cfg.verify_timeout_s:g} s per property, the state bounded over the "
                                f"{run_scenario(summary)!r} scenario's episode")
-            try:
-                cert = check_certificate(cfg, model, verification)
-            except ShipError:
-                refused.append((model, _certificate_of(cfg, verification)))
-                log(f"{model}: {_certificate_line(refused[-1][1])}")
-                continue
-            break
+            cert = _certificate_of(cfg, verification)
+            if cert["certified"] or cfg.allow_uncertified:
+                break
+            refused.append((model, cert))
+            log(f"{model}: {_certificate_line(cert)}")
         else:
             best, cert = refused[0]
             others = len(refused) - 1
@@ -451,7 +449,7 @@ def reshield(cfg: ReshieldConfig, log=print) -> dict:
                   if k in prov}
         prov |= records
         prov["verification"] = verification
-        prov["certificate"] = check_certificate(replace(ship_cfg, allow_uncertified=True), model, verification)
+        prov["certificate"] = _certificate_of(ship_cfg, verification)  # recorded, never refused: the model stays
         log(_certificate_line(prov["certificate"]))
         prov["verified_by"] = (f"aquashield reshield: aquashield.training.train.verify_policy, "
                                f"{cfg.verify_timeout_s:g} s per property, the state bounded over the "

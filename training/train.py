@@ -500,7 +500,7 @@ def verify_policy(model: Path, discrete: bool, scenario: str, timeout_s: float, 
     return [{"property": s.name, "result": r.outcome.name.lower(), "violation_lower": r.violation_lower,
              "violation_upper": r.violation_upper,
              "violation_estimate": None if r.estimate is None else r.estimate.value,
-             "proven_share": 1.0 - r.violation_upper, "method": r.method, "decided_by": r.decided_by,
+             "method": r.method, "decided_by": r.decided_by,
              "max_depth": max(r.tree.depth),
              "boxes": r.boxes, "seconds": round(r.seconds, 3), "timeout_s": timeout_s} for s, r in results]
 
@@ -509,8 +509,8 @@ def certificate(verification: list[dict]) -> dict:
     """The certificate of a verified policy from its verification rows: the share of each
     property's box proven to hold, how (method, deepest sub-box, sub-boxes, seconds, budget),
     and the least proven share. Rows written before the certificate was recorded lack the
-    method and the figures; they are derived from the violation bound alone."""
-    props = {v["property"]: {"proven_share": round(v.get("proven_share", 1.0 - v["violation_upper"]), 6),
+    method and the figures. The proven share is one less the violation's upper bound."""
+    props = {v["property"]: {"proven_share": round(1.0 - v["violation_upper"], 6),
                              "result": v["result"], **{k: v[k] for k in ("method", "decided_by", "max_depth", "boxes",
                                                                          "seconds", "timeout_s") if k in v}}
              for v in verification}

@@ -160,8 +160,7 @@ def test_an_uncertified_best_candidate_gives_way_to_the_next_certified_one(runs,
     first = candidates[0] / "policy.onnx"
     certified = shutil.copytree(candidates[1], tmp_path / "certified_run")
     summary = json.loads((certified / "summary.json").read_text())
-    summary["verification"] = [{**v, "result": "holds", "violation_lower": 0.0, "violation_upper": 0.0,
-                                "proven_share": 1.0}
+    summary["verification"] = [{**v, "result": "holds", "violation_lower": 0.0, "violation_upper": 0.0}
                                for v in summary["verification"]]
     (certified / "summary.json").write_text(json.dumps(summary))
     real = aquashield.sim_fmu.evaluate.evaluate_policy
