@@ -103,7 +103,8 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     """Decides a batch of boxes (B, n); pure, picklable inputs and outputs.
 
     Interval bounds first; with the symbolic method, the boxes they leave undecided are
-    bounded by back-substitution: on feed-forward chains CROWN-IBP, then on the boxes still
+    bounded by back-substitution: on feed-forward chains CROWN-IBP (its per-box products in
+    single precision, :meth:`Chain.crown_ibp <aquashield.shield.chain.Chain.crown_ibp>`), then on the boxes still
     undecided full CROWN (:meth:`Chain.crown <aquashield.shield.chain.Chain.crown>`), on other
     networks the operator sweep (:func:`~aquashield.shield.bounds.backsub_values`)."""
     snet, rows, chain = _spec_net(net, spec)
@@ -126,7 +127,8 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
             if not len(idx):
                 break
             if chain is not None:
-                b = chain.crown(lo[idx], hi[idx], intermediate=intermediate)
+                b = (chain.crown_ibp(lo[idx], hi[idx]) if intermediate == "interval"
+                     else chain.crown(lo[idx], hi[idx], intermediate=intermediate))
                 sl, su, A = b.lower, b.upper, b.coef  # A: (b, K, n)
             else:
                 fwd: dict = {}

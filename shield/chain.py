@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aquashield.shield.network import Network
-from aquashield.shield.ops import Activation, Affine, Relaxation, Relu, down, gamma, up
+from aquashield.shield.ops import Activation, Affine, Relaxation, Relu, down, gamma, gamma32, up
 
 
 @dataclass(frozen=True)
@@ -267,6 +267,127 @@ class Chain:
         lower = np.maximum(l0, low)
         upper = np.maximum(np.minimum(u0, -nup), lower)
         return Bounds(lower, upper, coef, pre)
+
+    def crown_ibp(self, lo: np.ndarray, hi: np.ndarray, chunk: int = 256) -> Bounds:
+        """CROWN-IBP bounds of the output over boxes (B, n) with the back-substitution's
+        per-box products in single precision: the fast first stage of the verifier.
+
+        The relaxations are made in double precision from the interval bounds, as in
+        :meth:`crown`; the coefficients are then carried in float32 and every float32
+        result is treated as exact, the difference from the exact product of what was
+        held being bounded and subtracted: for an activation, ``|G - fl(G)| <= 16 u |L|
+        max|z|`` (slopes rounded to float32, a product and a sum per element; every
+        activation here has slopes in [0, 1], so ``|G| <= |L|``); for an affine map,
+        ``(gamma_d + 2u) |L| |W| max|v|``; the constants likewise. ``|L|`` is bounded by a
+        majorant shared by every box (``|C| |W_k| ... |W_j|``, in double precision rounded
+        up), so each error term is one (B, d) @ (d, K) product instead of per-box absolute
+        values. The boxes are processed ``chunk`` at a time, so that the (K, chunk, d)
+        coefficients stay in cache. Falls back to :meth:`crown` for activations whose
+        slopes leave [0, 1]."""
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        B = lo.shape[0]
+        vals = self.interval(lo, hi)
+        relax: dict[int, Relaxation] = {}
+        pre = []
+        for i, s in enumerate(self.steps):
+            if not s.affine:
+                pre.append(vals[i - 1])
+                r = relax[i] = s.act.relax([vals[i - 1][0]], [vals[i - 1][1]])
+                if not all(((a >= 0.0) & (a <= 1.0)).all() for a in (r.a_lo, r.a_up)):
+                    return self.crown(lo, hi, intermediate="interval")
+        # the affine steps after the last activation: one shared map (K, d) and bias, in float64
+        m = self.steps[-1].W.shape[0]
+        L = np.concatenate([np.eye(m), -np.eye(m)])
+        K = L.shape[0]
+        bias = np.zeros((B, K))
+        err = np.zeros((B, K))
+        i = len(self.steps) - 1
+        while i >= 0 and self.steps[i].affine:
+            s = self.steps[i]
+            vin = self._vmax(i, lo, hi, vals)
+            absL = np.abs(L)
+            bias = bias + L @ s.b
+            err = err + gamma(s.W.shape[0] + 2) * (absL @ self.absb[i] + vin @ (absL @ self.absW[i]).T)
+            L = L @ s.W
+            i -= 1
+        if i < 0:  # no activation: the map is exact up to the rounding bounded above
+            return self.crown(lo, hi, intermediate="interval")
+        L32 = L.astype(np.float32)
+        # the rounding of L to float32, over the values it multiplies
+        err = err + self._vmax(i + 1, lo, hi, vals) @ np.abs(L - L32.astype(np.float64)).T
+        M0 = np.abs(L32).astype(np.float64)
+        lower_part, coef = np.empty((B, K)), np.empty((B, m, self.n))
+        for a in range(0, B, chunk):
+            sl = slice(a, min(B, a + chunk))
+            bsum, e, c = self._backward32(i, L32, M0, lo[sl], hi[sl], [(v[0][sl], v[1][sl]) for v in vals],
+                                          {k: Relaxation(r.a_lo[sl], r.c_lo[sl], r.a_up[sl], r.c_up[sl])
+                                           for k, r in relax.items()})
+            lower_part[sl] = bsum - e
+            coef[sl] = c[:m].transpose(1, 0, 2)
+        total = bias + lower_part
+        total = down(total - err - gamma(8) * (np.abs(bias) + np.abs(lower_part)))
+        l0, u0 = vals[-1]
+        lower = np.maximum(l0, total[:, :m])
+        upper = np.maximum(np.minimum(u0, -total[:, m:]), lower)
+        return Bounds(lower, upper, coef, pre)
+
+    def _backward32(self, last: int, L: np.ndarray, M: np.ndarray, lo: np.ndarray, hi: np.ndarray, vals: list,
+                    relax: dict[int, Relaxation]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The float32 back-substitution of :meth:`crown_ibp` from step ``last`` (an
+        activation) down to the boxes: (B, K) value before rounding bounds, (B, K) bound of
+        its rounding errors, (K, B, n) coefficients on the input."""
+        u = 2.0 ** -24
+        B = lo.shape[0]
+        K = L.shape[0]
+        bias = np.zeros((K, B))
+        err = np.zeros((B, K))
+        Lb = None  # (K, B, d) per-box coefficients, float32
+        for i in range(last, -1, -1):
+            s = self.steps[i]
+            vin = self._vmax(i, lo, hi, vals)
+            if s.affine:
+                d = s.W.shape[0]
+                if i == 0:  # the first map (to the few inputs) in double precision: its errors dominate
+                    Lb = Lb.astype(np.float64)
+                    bias += Lb @ s.b
+                    err += gamma(d + 2) * (vin @ (M @ self.absW[i]).T + (M @ self.absb[i])[None, :])
+                    Lb = (Lb.reshape(K * B, d) @ s.W).reshape(K, B, s.W.shape[1])
+                    M = up((M @ self.absW[i]) * (1.0 + gamma(d + 2)))
+                    continue
+                g = gamma32(d + 2) + 2 * u
+                bias += Lb @ s.b.astype(np.float32)
+                Mn = up((M @ self.absW[i]) * (1.0 + g))
+                err += g * (vin @ Mn.T + (M @ self.absb[i])[None, :])
+                Lb = (Lb.reshape(K * B, d) @ s.W.astype(np.float32)).reshape(K, B, s.W.shape[1])
+                M = Mn
+                continue
+            r = relax[i]
+            a_up, delta = r.a_up.astype(np.float32), (r.a_lo - r.a_up).astype(np.float32)
+            src = L[:, None, :] if Lb is None else Lb
+            Lp = np.maximum(src, np.float32(0.0))
+            G = src * a_up
+            G += Lp * delta
+            c_lo, c_up = r.c_lo.astype(np.float32), r.c_up.astype(np.float32)
+            # L+ c_lo + L- c_up = L c_up + L+ (c_lo - c_up)
+            if Lb is None:
+                t = (c_up @ L.T + (c_lo - c_up) @ Lp[:, 0, :].T).T
+            else:
+                t = np.einsum("kbd,bd->kb", src, c_up) + np.einsum("kbd,bd->kb", Lp, c_lo - c_up)
+            bias += t
+            d = r.a_up.shape[1]
+            cmag = np.abs(r.c_lo) + 2.0 * np.abs(r.c_up)  # |c_up| + |c_lo - c_up| <= this
+            # slopes 0 and 1 (stable ReLUs) are exact in float32, and so are their products
+            inexact = ~(((r.a_lo == 0.0) | (r.a_lo == 1.0)) & ((r.a_up == 0.0) | (r.a_up == 1.0)))
+            err += 16 * u * ((vin * inexact) @ M.T) + (gamma32(d + 4) + 4 * u) * (cmag @ M.T)
+            M = up(M * (1.0 + 16 * u))
+            Lb = G
+        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        val = np.einsum("kbn,bn->kb", Lb, mid) - np.einsum("kbn,bn->kb", np.abs(Lb), rad)
+        n = lo.shape[1]
+        err += gamma(n + 4) * ((np.abs(mid) + rad) @ M.T)
+        total = (bias + val).T
+        err += gamma(4) * (np.abs(bias) + np.abs(val)).T
+        return total, err, Lb
 
     def _first_affine(self, j: int) -> bool:
         """Whether step j is preceded by affine steps only (its interval bound is already the

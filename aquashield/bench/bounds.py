@@ -5,9 +5,10 @@ are bounded with one BLAS thread by each method, in the same run:
 
 - ``interval``, ``crown-ibp``, ``crown``: the batched chain bounds of
   :mod:`aquashield.shield.chain` (interval arithmetic; back-substitution from the output
-  with interval pre-activation bounds; back-substitution for every layer too: the
-  verifier's symbolic method applies them in that order to the boxes still undecided),
-  ``batch`` boxes per call;
+  with interval pre-activation bounds, its per-box products in single precision;
+  back-substitution for every layer too: the verifier's symbolic method applies them in
+  that order to the boxes still undecided), ``batch`` boxes per call;
+- ``crown-ibp, f64``: CROWN-IBP in double precision throughout, for comparison;
 - ``sweep``: the generic operator sweep of :mod:`aquashield.shield.bounds` (forward symbolic
   and back-substitution), ``batch`` boxes per call;
 - ``sweep, one box``: the same, one box per call.
@@ -71,6 +72,10 @@ def run(policy: Path, properties: Path, widths: tuple[float, ...] = (0.25, 0.125
                 return r.lower, r.upper
 
             def crown_ibp(a=lo, b=hi):
+                r = chain.crown_ibp(a, b)
+                return r.lower, r.upper
+
+            def crown_ibp64(a=lo, b=hi):
                 r = chain.crown(a, b, intermediate="interval")
                 return r.lower, r.upper
 
@@ -78,7 +83,8 @@ def run(policy: Path, properties: Path, widths: tuple[float, ...] = (0.25, 0.125
                 r = chain.interval_bounds(a, b)
                 return r.lower, r.upper
 
-            methods = [("interval", interval, batch), ("crown-ibp", crown_ibp, batch), ("crown", crown, batch),
+            methods = [("interval", interval, batch), ("crown-ibp", crown_ibp, batch),
+                       ("crown-ibp, f64", crown_ibp64, batch), ("crown", crown, batch),
                        ("sweep", sweep, batch), ("sweep, one box", lambda a=one_lo, b=one_hi: sweep(a, b), 1)]
             for name, fn, n in methods:
                 rate = _rate(fn, n, seconds if n > 1 else seconds / 2, rounds if n > 1 else 1)

@@ -33,6 +33,44 @@ def test_chain_bounds_are_sound(tmp_path, acts):
                 assert (y <= bounds.upper[:, None, :]).all()
 
 
+@pytest.mark.parametrize("acts", ACTS)
+def test_single_precision_crown_ibp_is_sound_and_close_to_double(tmp_path, acts):
+    rng = np.random.default_rng(11 + len(acts))
+    sizes = [6, 32, 32, 16, 4][:len(acts) + 2]
+    for seed in range(3):
+        net = load_onnx(mlp(tmp_path / f"m{seed}.onnx", sizes, acts, seed=seed))
+        chain = Chain.of(net)
+        for scale in (0.0, 0.01, 0.3, 3.0):
+            lo, hi = random_boxes(rng, 300, 6, scale) if scale else (np.zeros((300, 6)),) * 2
+            if not scale:  # point boxes: the bounds are near-exact, so a missing rounding term shows
+                lo = hi = rng.uniform(-2, 2, (300, 6))
+            fast = chain.crown_ibp(lo, hi, chunk=64)
+            ref = chain.crown(lo, hi, intermediate="interval")
+            pts = lo[:, None, :] + (hi - lo)[:, None, :] * rng.random((300, 50, 6))
+            pts[:, 0], pts[:, 1] = lo, hi
+            y = net.evaluate(pts.reshape(-1, 6)).reshape(300, 50, -1)
+            assert (y >= fast.lower[:, None, :]).all() and (y <= fast.upper[:, None, :]).all()
+            # single precision costs a little tightness, never much
+            tol = 1e-3 * (1.0 + np.abs(ref.lower) + (ref.upper - ref.lower))
+            assert (fast.lower >= ref.lower - tol).all() and (fast.upper <= ref.upper + tol).all()
+            assert fast.coef.shape == (300, sizes[-1], 6)
+
+
+def test_single_precision_crown_ibp_keeps_the_rounding_of_large_weights(tmp_path):
+    """Weights and inputs in the hundreds: float32 products lose whole units there."""
+    net = load_onnx(mlp(tmp_path / "m.onnx", [4, 64, 64, 3], ["Relu", "Relu"], seed=5))
+    for op in net.ops:
+        if getattr(op, "weights", None):
+            op.weights[0][...] *= 40.0
+    chain = Chain.of(net)
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-300, 300, (500, 4))
+    b = chain.crown_ibp(x, x)
+    y = net.evaluate(x)
+    assert (b.lower <= y).all() and (y <= b.upper).all()
+    assert ((b.upper - b.lower) > 0).all()
+
+
 def test_chain_crown_is_no_looser_than_the_generic_sweep(tmp_path):
     rng = np.random.default_rng(3)
     net = load_onnx(mlp(tmp_path / "m.onnx", [5, 24, 24, 3], ["Relu", "Relu"], seed=1))
