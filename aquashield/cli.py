@@ -277,7 +277,7 @@ def _cmd_bench_verify(args: argparse.Namespace) -> int:
     from aquashield.shield.bab import Method
 
     methods = tuple(Method[m.upper()] for m in args.methods.split(","))
-    print(run(args.timeout, args.workers, tuple(args.suites.split(",")), methods))
+    print(run(args.timeout, args.workers, tuple(args.suites.split(",")), methods, args.only, Path(args.out)))
     return 0
 
 
@@ -461,6 +461,9 @@ def _add_bench(sub) -> None:
     bv.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default: 2)")
     bv.add_argument("--suites", default="cartpole,acasxu", help="comma-separated suites (default: both)")
     bv.add_argument("--methods", default="interval,symbolic", help="comma-separated methods (default: both)")
+    bv.add_argument("--only", help="run only the instances whose network or property file name contains this")
+    bv.add_argument("--out", default="bench_output/verify", help="folder for the per-instance CSV files (default: "
+                    "bench_output/verify)")
     bv.set_defaults(func=_cmd_bench_verify)
     bt = bsub.add_parser("train", help="the paper's comparison: six algorithms over seeds, curves and IQM table")
     bt.add_argument("--out", default="bench_train", help="output folder (default: bench_train)")

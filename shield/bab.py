@@ -53,6 +53,9 @@ class BatchResult:
     """A float64 point (in some box) whose output satisfies the unsafe condition, if found."""
     deciders: np.ndarray | None = None
     """(B,) index into :data:`DECIDERS` of the bound that decided each box (0 for unknown ones)."""
+    pre: list[tuple[np.ndarray, np.ndarray]] | None = None
+    """Bounds of each activation's input on each box, (B, d) pairs in order (chains only):
+    valid on its sub-boxes too, where they are passed back as ``known``."""
 
 
 DECIDERS = ("interval", "crown-ibp", "crown", "sweep", "milp")
@@ -99,20 +102,26 @@ def _labels(gl: np.ndarray, gu: np.ndarray, rows: list[slice]) -> tuple[np.ndarr
 
 
 def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: np.ndarray,
-                 search: bool = True) -> BatchResult:
+                 search: bool = True, known: list[tuple[np.ndarray, np.ndarray]] | None = None) -> BatchResult:
     """Decides a batch of boxes (B, n); pure, picklable inputs and outputs.
 
     Interval bounds first; with the symbolic method, the boxes they leave undecided are
     bounded by back-substitution: on feed-forward chains CROWN-IBP (its per-box products in
     single precision, :meth:`Chain.crown_ibp <aquashield.shield.chain.Chain.crown_ibp>`), then on the boxes still
     undecided full CROWN (:meth:`Chain.crown <aquashield.shield.chain.Chain.crown>`), on other
-    networks the operator sweep (:func:`~aquashield.shield.bounds.backsub_values`)."""
+    networks the operator sweep (:func:`~aquashield.shield.bounds.backsub_values`).
+
+    ``known``: bounds of a chain's activation inputs valid on these boxes (those of the boxes
+    they were split from, :attr:`BatchResult.pre`); the bounds start from them, so that the
+    neurons they prove stable are not bounded again."""
     snet, rows, chain = _spec_net(net, spec)
     lo, hi = np.atleast_2d(np.asarray(lo, np.float64)), np.atleast_2d(np.asarray(hi, np.float64))
     B, n = lo.shape
+    pre = None
     if chain is not None:
-        ib = chain.interval_bounds(lo, hi)
-        gl, gu = ib.lower, ib.upper
+        vals = chain._start(lo, hi, known)
+        gl, gu = vals[-1]
+        pre = [vals[i - 1] for i, s in enumerate(chain.steps) if not s.affine]
     else:
         gl, gu = interval_bounds(snet, lo, hi)
     labels, best_row = _labels(gl, gu, rows)
@@ -127,8 +136,11 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
             if not len(idx):
                 break
             if chain is not None:
-                b = (chain.crown_ibp(lo[idx], hi[idx]) if intermediate == "interval"
-                     else chain.crown(lo[idx], hi[idx], intermediate=intermediate))
+                kn = [(pl[idx], pu[idx]) for pl, pu in pre]
+                b = (chain.crown_ibp(lo[idx], hi[idx], known=kn) if intermediate == "interval"
+                     else chain.crown(lo[idx], hi[idx], intermediate=intermediate, known=kn))
+                for (pl, pu), (bl, bu) in zip(pre, b.pre, strict=True):
+                    pl[idx], pu[idx] = bl, bu
                 sl, su, A = b.lower, b.upper, b.coef  # A: (b, K, n)
             else:
                 fwd: dict = {}
@@ -160,7 +172,7 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
                 promise = np.min([gu[idx][:, r].max(axis=1) for r in rows], axis=0)
                 pick = idx[np.argsort(promise)[:ATTACK_BOXES]]
                 cex = _attack(chain, rows, lo[pick], hi[pick])
-    return BatchResult(labels, split, cex, deciders)
+    return BatchResult(labels, split, cex, deciders, pre)
 
 
 def _finite_gradient(snet: Network, lo: np.ndarray, hi: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -356,9 +368,10 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
     """
     t0 = time.perf_counter()
     tree = Tree([b[0] for b in spec.boxes], [b[1] for b in spec.boxes], len(spec.boxes))
-    frontier: list[tuple[int, np.ndarray, np.ndarray]] = []
+    # (node, lo, hi, bounds of its activations' inputs from the box it was split from, or None)
+    frontier: list[tuple[int, np.ndarray, np.ndarray, list | None]] = []
     for lo, hi in spec.boxes:
-        frontier.append((tree.add(0), lo.astype(np.float64), hi.astype(np.float64)))
+        frontier.append((tree.add(0), lo.astype(np.float64), hi.astype(np.float64), None))
     vols = [_volume(lo, hi) for lo, hi in spec.boxes]
     total = sum(vols)
     root_of: dict[int, int] = {i: i for i in range(len(spec.boxes))}
@@ -382,16 +395,17 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
                 chunks.append(take)
             if pool is not None:
                 futures = [pool.submit(_worker_decide, int(method), np.stack([c[1] for c in ch]),
-                                       np.stack([c[2] for c in ch])) for ch in chunks]
+                                       np.stack([c[2] for c in ch]), _known(ch)) for ch in chunks]
                 results = [f.result() for f in futures]
             else:
-                results = [decide_batch(net, spec, method, np.stack([c[1] for c in ch]), np.stack([c[2] for c in ch]))
-                           for ch in chunks]
+                results = [decide_batch(net, spec, method, np.stack([c[1] for c in ch]), np.stack([c[2] for c in ch]),
+                                        known=_known(ch)) for ch in chunks]
             for ch, res in zip(chunks, results, strict=True):
                 if res.counterexample is not None and cex is None and (confirm is None or confirm(res.counterexample)):
                     cex = res.counterexample
                 deciders = res.deciders if res.deciders is not None else np.zeros(len(ch), np.uint8)
-                for (node, lo, hi), lab, dim, how in zip(ch, res.labels, res.split_dims, deciders, strict=True):
+                for k, ((node, lo, hi, _), lab, dim, how) in enumerate(zip(ch, res.labels, res.split_dims, deciders,
+                                                                            strict=True)):
                     frac = 0.5 ** tree.depth[node] * vols[root_of[node]] / total
                     if lab != Label.UNKNOWN:
                         tree.label[node] = int(lab)
@@ -410,8 +424,9 @@ def verify(net: Network, spec: Spec, method: Method = Method.SYMBOLIC, timeout_s
                     tree.label[node] = int(Label.SPLIT)
                     lhi, rlo = hi.copy(), lo.copy()
                     lhi[dim], rlo[dim] = mid, mid
-                    frontier.append((left, lo, lhi))
-                    frontier.append((right, rlo, hi))
+                    kn = None if res.pre is None else [(pl[k], pu[k]) for pl, pu in res.pre]
+                    frontier.append((left, lo, lhi, kn))
+                    frontier.append((right, rlo, hi, kn))
             if progress is not None:
                 progress(decided_vol[Label.HOLDS] + decided_vol[Label.VIOLATED])
             if cex is not None and stop_at_counterexample:
@@ -459,8 +474,16 @@ def _worker_init(net: Network, spec: Spec) -> None:
     _W["net"], _W["spec"] = net, spec
 
 
-def _worker_decide(method: int, lo: np.ndarray, hi: np.ndarray) -> BatchResult:
-    return decide_batch(_W["net"], _W["spec"], Method(method), lo, hi)
+def _worker_decide(method: int, lo: np.ndarray, hi: np.ndarray, known: list | None = None) -> BatchResult:
+    return decide_batch(_W["net"], _W["spec"], Method(method), lo, hi, known=known)
+
+
+def _known(chunk: list) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """The stacked bounds that a chunk's boxes inherit, when every box has them."""
+    if not chunk or any(c[3] is None for c in chunk):
+        return None
+    return [(np.stack([c[3][k][0] for c in chunk]), np.stack([c[3][k][1] for c in chunk]))
+            for k in range(len(chunk[0][3]))]
 
 
 def ort_confirmer(model_path: str | Path, spec: Spec, input_names: list[tuple[str, int]]):

@@ -182,6 +182,40 @@ class Chain:
         err = err + gamma(self.n + 4) * (np.einsum("kbn,bn->bk", absL, xm) + np.abs(bias) + np.abs(val))
         return down(val - err), (L.transpose(1, 0, 2) if keep_coef else None)
 
+    def _backward_rows(self, upto: int, L: np.ndarray, box: np.ndarray, bias: np.ndarray, err: np.ndarray,
+                       lo: np.ndarray, hi: np.ndarray, vals: list, relax: dict[int, Relaxation]) -> np.ndarray:
+        """Lower bounds of ``L[p] v + bias[p]`` over box ``box[p]``, where ``v`` is the input of
+        step ``upto``: as :meth:`_backward`, one row per (box, bound) pair (P, d), so that
+        only the pairs asked for are bounded. Returns (P,)."""
+        i = upto - 1
+        while i >= 0:
+            s = self.steps[i]
+            if s.affine:
+                wv = np.take(self._vmax(i, lo, hi, vals) @ self.absW[i].T, box, axis=0)  # (P, d): |W| max|v| of each row's box
+                absL = np.abs(L)
+                bias = bias + L @ s.b
+                err = err + gamma(s.W.shape[0] + 2) * (absL @ self.absb[i] + np.einsum("pd,pd->p", absL, wv))
+                L = L @ s.W
+                i -= 1
+                continue
+            r = relax[i]
+            vin = np.take(self._vmax(i, lo, hi, vals), box, axis=0)
+            Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
+            c_lo, c_up = np.take(r.c_lo, box, axis=0), np.take(r.c_up, box, axis=0)
+            coef = Lp * np.take(r.a_lo, box, axis=0)
+            coef += Ln * np.take(r.a_up, box, axis=0)
+            bias = bias + np.einsum("pd,pd->p", Lp, c_lo) + np.einsum("pd,pd->p", Ln, c_up)
+            err = err + gamma(L.shape[1] + 3) * (np.einsum("pd,pd->p", np.abs(coef), vin)
+                                                 + np.einsum("pd,pd->p", np.abs(L), np.abs(c_lo) + np.abs(c_up)))
+            L = coef
+            i -= 1
+        mid, rad = (0.5 * (lo + hi))[box], (0.5 * (hi - lo))[box]
+        absL = np.abs(L)
+        val = np.einsum("pn,pn->p", L, mid) - np.einsum("pn,pn->p", absL, rad) + bias
+        xm = np.maximum(np.abs(lo), np.abs(hi))[box]
+        err = err + gamma(self.n + 4) * (np.einsum("pn,pn->p", absL, xm) + np.abs(bias) + np.abs(val))
+        return down(val - err)
+
     def _vmax(self, i: int, lo: np.ndarray, hi: np.ndarray, vals: list) -> np.ndarray:
         """max |v| of the input of step i, (B, d)."""
         a, b = vals[i - 1] if i else (lo, hi)
@@ -221,15 +255,38 @@ class Chain:
         newL = (Lp @ Wlo + Ln @ Wup).reshape(K, B, n_in)
         return newL, bias, err
 
-    def crown(self, lo: np.ndarray, hi: np.ndarray, neuron_chunk: int = 64, intermediate: str = "crown") -> Bounds:
+    def _start(self, lo: np.ndarray, hi: np.ndarray, known: list | None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Interval bounds of every value, each activation's input intersected with the
+        bounds ``known`` for it (a list in the order of :attr:`Bounds.pre`, e.g. a parent
+        box's, valid on every sub-box), and the later values' refreshed."""
+        vals = self.interval(lo, hi)
+        if known is None:
+            return vals
+        k = 0
+        for i, s in enumerate(self.steps):
+            if s.affine:
+                continue
+            (l0, u0), (kl, ku) = vals[i - 1], known[k]
+            nl = np.maximum(l0, kl)
+            vals[i - 1] = (nl, np.maximum(np.minimum(u0, ku), nl))
+            self._refresh(i, vals)
+            k += 1
+        return vals
+
+    def crown(self, lo: np.ndarray, hi: np.ndarray, neuron_chunk: int = 64, intermediate: str = "crown",
+              known: list | None = None) -> Bounds:
         """CROWN bounds of the output over boxes (B, n); see the module docstring. With
         ``intermediate="interval"`` the activations' input bounds are the interval ones
-        (CROWN-IBP: one back-substitution, from the output, instead of one per layer)."""
-        if intermediate not in ("crown", "interval"):
-            raise ValueError(f"intermediate={intermediate!r}: 'crown' or 'interval'")
+        (CROWN-IBP: one back-substitution, from the output, instead of one per layer), with
+        ``"symbolic"`` those of :meth:`forward_symbolic` (one forward pass of linear bounds,
+        cheap when the inputs are few). ``known``: bounds of the activations' inputs valid on
+        these boxes (:meth:`_start`); only the neurons they and the interval bounds leave
+        unstable are bounded again."""
+        if intermediate not in ("crown", "interval", "symbolic"):
+            raise ValueError(f"intermediate={intermediate!r}: 'crown', 'symbolic' or 'interval'")
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         B = lo.shape[0]
-        vals = self.interval(lo, hi)
+        vals = self.forward_symbolic(lo, hi) if intermediate == "symbolic" else self._start(lo, hi, known)
         relax: dict[int, Relaxation] = {}
         pre = []
         for i, s in enumerate(self.steps):
@@ -239,19 +296,20 @@ class Chain:
             if intermediate == "crown" and j > 0 and self.steps[j].affine and not self._first_affine(j):
                 l0, u0 = vals[j]
                 W, b = self.steps[j].W, self.steps[j].b
-                lows, ups = [], []
-                for a in range(0, W.shape[0], max(1, neuron_chunk // 2)):
-                    Wc, bc = W[a:a + max(1, neuron_chunk // 2)], b[a:a + max(1, neuron_chunk // 2)]
-                    K = Wc.shape[0]
-                    both = np.concatenate([bc, -bc])  # lower bounds of z and of -z in one pass
-                    e0 = gamma(2) * np.broadcast_to(np.abs(both), (B, 2 * K))
-                    lw, _ = self._backward(j, np.concatenate([Wc, -Wc]), np.broadcast_to(both, (B, 2 * K)), e0, lo,
-                                           hi, vals, relax)
-                    lows.append(lw[:, :K])
-                    ups.append(-lw[:, K:])
-                lw, uw = np.concatenate(lows, axis=1), np.concatenate(ups, axis=1)
-                nl = np.maximum(l0, lw)
-                vals[j] = (nl, np.maximum(np.minimum(u0, uw), nl))
+                # only the neurons that the bounds so far leave unstable: a stable neuron's
+                # relaxation is exact (ReLU) or nearly (sigmoid, tanh), whatever its bounds
+                bi, ni = np.nonzero((l0 < 0.0) & (u0 > 0.0)) if isinstance(s.act, Relu) else np.nonzero(u0 >= l0)
+                nl, nu = l0.copy(), u0.copy()
+                step = max(1, neuron_chunk * 64)
+                for a in range(0, len(bi), step):
+                    pb, pn = bi[a:a + step], ni[a:a + step]
+                    both = np.concatenate([b[pn], -b[pn]])  # lower bounds of z and of -z in one pass
+                    lw = self._backward_rows(j, np.concatenate([W[pn], -W[pn]]), np.concatenate([pb, pb]), both,
+                                             gamma(2) * np.abs(both), lo, hi, vals, relax)
+                    P = len(pb)
+                    nl[pb, pn] = np.maximum(l0[pb, pn], lw[:P])
+                    nu[pb, pn] = np.minimum(u0[pb, pn], -lw[P:])
+                vals[j] = (nl, np.maximum(nu, nl))
                 vals[i] = s.act.interval([vals[j][0]], [vals[j][1]])
                 self._refresh(i + 1, vals)
             pre.append(vals[j])
@@ -268,7 +326,68 @@ class Chain:
         upper = np.maximum(np.minimum(u0, -nup), lower)
         return Bounds(lower, upper, coef, pre)
 
-    def crown_ibp(self, lo: np.ndarray, hi: np.ndarray, chunk: int = 256) -> Bounds:
+    def forward_symbolic(self, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Bounds of the value after every step, (B, size) each: linear lower and upper
+        bounds in the input carried forward (symbolic intervals, as ReluVal and DeepPoly's
+        forward pass), each value's concrete bounds the tighter of theirs and the interval
+        ones. Coefficients are held as centre and radius, ``(A_l + A_u) / 2`` and
+        ``(A_u - A_l) / 2``, so that an affine map is two products, ``W C`` and ``|W| R``,
+        over the whole batch at once ((size, d) @ (d, B n)). Every rounding error is folded
+        into the constants through a majorant of the coefficients shared by the boxes
+        (``|W_k| ... |W_1|``; the activations' slopes are in [0, 1]); activations whose
+        slopes are not fall back to interval bounds from there on."""
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        B, n = lo.shape
+        vals = self.interval(lo, hi)
+        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        xm = (np.abs(mid) + rad).T  # (n, B), >= max |x| up to the rounding of mid and rad
+        xm = up(xm * (1.0 + gamma(4)))
+        C = np.broadcast_to(np.eye(n)[:, None, :], (n, B, n))  # (d, B, n)
+        R = np.zeros((n, B, n))
+        cl = np.zeros((n, B))
+        cu = np.zeros((n, B))
+        M = np.eye(n)  # majorant of |A_l| and |A_u|, (d, n)
+        for i, s in enumerate(self.steps):
+            d = C.shape[0]
+            if s.affine:
+                d2 = s.W.shape[0]
+                cm, cr = 0.5 * (cl + cu), 0.5 * (cu - cl)
+                Cn = (s.W @ C.reshape(d, B * n)).reshape(d2, B, n)
+                Rn = (self.absW[i] @ R.reshape(d, B * n)).reshape(d2, B, n)
+                bm = s.W @ cm + s.b[:, None]
+                br = self.absW[i] @ cr
+                Mn = up((self.absW[i] @ M) * (1.0 + gamma(d + 4)))
+                # the products' rounding, in the coefficients (over max |x|) and in the constants
+                e = gamma(d + 6) * (Mn @ xm + self.absW[i] @ (np.abs(cl) + np.abs(cu)) + self.absb[i][:, None])
+                C, R, M = Cn, Rn, Mn
+                cl, cu = down(bm - br - e), up(bm + br + e)
+            else:
+                l, u = vals[i - 1]
+                r = s.act.relax([l], [u])
+                if not all(((a >= 0.0) & (a <= 1.0)).all() for a in (r.a_lo, r.a_up)):
+                    return vals  # the later values keep their interval bounds
+                a_lo, a_up = r.a_lo.T[:, :, None], r.a_up.T[:, :, None]  # (d, B, 1)
+                Al, Au = a_lo * (C - R), a_up * (C + R)
+                C, R = 0.5 * (Al + Au), 0.5 * (Au - Al)
+                e = gamma(8) * (M @ xm + np.abs(cl) + np.abs(cu) + np.abs(r.c_lo.T) + np.abs(r.c_up.T))
+                cl = down(r.a_lo.T * cl + r.c_lo.T - e)
+                cu = up(r.a_up.T * cu + r.c_up.T + e)
+                M = up(M * (1.0 + gamma(8)))
+            # concrete bounds: min and max of the linear bounds over each box
+            Al_mid = np.einsum("dbn,bn->db", C, mid)
+            span = np.einsum("dbn,bn->db", np.abs(C - R), rad), np.einsum("dbn,bn->db", np.abs(C + R), rad)
+            rmid = np.einsum("dbn,bn->db", R, mid)
+            e = gamma(n + 6) * (M @ xm + np.abs(cl) + np.abs(cu))
+            sl = down(Al_mid - rmid - span[0] + cl - e).T
+            su = up(Al_mid + rmid + span[1] + cu + e).T
+            ol, ou = vals[i]
+            nl = np.maximum(ol, sl)
+            vals[i] = (nl, np.maximum(np.minimum(ou, su), nl))
+            if i + 1 < len(self.steps):
+                self._refresh(i + 1, vals)
+        return vals
+
+    def crown_ibp(self, lo: np.ndarray, hi: np.ndarray, chunk: int = 256, known: list | None = None) -> Bounds:
         """CROWN-IBP bounds of the output over boxes (B, n) with the back-substitution's
         per-box products in single precision: the fast first stage of the verifier.
 
@@ -286,7 +405,7 @@ class Chain:
         slopes leave [0, 1]."""
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         B = lo.shape[0]
-        vals = self.interval(lo, hi)
+        vals = self._start(lo, hi, known)
         relax: dict[int, Relaxation] = {}
         pre = []
         for i, s in enumerate(self.steps):

@@ -34,6 +34,33 @@ def test_chain_bounds_are_sound(tmp_path, acts):
 
 
 @pytest.mark.parametrize("acts", ACTS)
+def test_forward_symbolic_and_inherited_bounds_are_sound(tmp_path, acts):
+    """CROWN on forward-symbolic intermediates, and CROWN started from a parent box's bounds
+    (only the neurons left unstable bounded again): sound, and the inherited bounds are
+    never loosened."""
+    rng = np.random.default_rng(5 + len(acts))
+    sizes = [6, 24, 24, 8, 4][:len(acts) + 2]
+    for seed in range(3):
+        net = load_onnx(mlp(tmp_path / f"m{seed}.onnx", sizes, acts, seed=seed))
+        chain = Chain.of(net)
+        for scale in (0.05, 0.5, 3.0):
+            plo, phi = random_boxes(rng, 24, 6, scale)
+            parent = chain.crown(plo, phi)
+            lo = plo + (phi - plo) * rng.uniform(0.0, 0.5, plo.shape)
+            hi = lo + (phi - lo) * rng.uniform(0.0, 1.0, plo.shape)
+            fs = chain.crown(lo, hi, intermediate="symbolic")
+            child = chain.crown(lo, hi, known=parent.pre)
+            ibp = chain.crown_ibp(lo, hi, known=parent.pre)
+            for (cl, cu), (pl, pu) in zip(child.pre, parent.pre, strict=True):
+                assert (cl >= pl).all() and (cu <= pu).all()
+            pts = lo[:, None, :] + (hi - lo)[:, None, :] * rng.random((24, 400, 6))
+            pts[:, 0], pts[:, 1] = lo, hi
+            y = net.evaluate(pts.reshape(-1, 6)).reshape(24, 400, -1)
+            for b in (fs, child, ibp):
+                assert (y >= b.lower[:, None, :]).all() and (y <= b.upper[:, None, :]).all()
+
+
+@pytest.mark.parametrize("acts", ACTS)
 def test_single_precision_crown_ibp_is_sound_and_close_to_double(tmp_path, acts):
     rng = np.random.default_rng(11 + len(acts))
     sizes = [6, 32, 32, 16, 4][:len(acts) + 2]
