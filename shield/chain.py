@@ -68,6 +68,12 @@ class Bounds:
     """(B, d) bounds of each activation's input, in order."""
 
 
+DENSE_SHARE = 0.5
+"""Where more than this share of a layer's (box, neuron) pairs needs bounding, every neuron
+is bounded with rows shared by the boxes (fewer, larger products); below it, only the pairs
+asked for, one row each."""
+
+
 class Chain:
     """A feed-forward network as a list of :class:`Step`."""
 
@@ -182,6 +188,25 @@ class Chain:
         err = err + gamma(self.n + 4) * (np.einsum("kbn,bn->bk", absL, xm) + np.abs(bias) + np.abs(val))
         return down(val - err), (L.transpose(1, 0, 2) if keep_coef else None)
 
+    def _layer_dense(self, j: int, neuron_chunk: int, lo: np.ndarray, hi: np.ndarray, vals: list,
+                     relax: dict[int, Relaxation]) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of every neuron of affine step ``j`` by back-substitution, the
+        rows shared by the boxes, ``neuron_chunk`` rows a pass: (B, d) each."""
+        W, b = self.steps[j].W, self.steps[j].b
+        B = lo.shape[0]
+        lows, ups = [], []
+        half = max(1, neuron_chunk // 2)
+        for a in range(0, W.shape[0], half):
+            Wc, bc = W[a:a + half], b[a:a + half]
+            K = Wc.shape[0]
+            both = np.concatenate([bc, -bc])  # lower bounds of z and of -z in one pass
+            e0 = gamma(2) * np.broadcast_to(np.abs(both), (B, 2 * K))
+            lw, _ = self._backward(j, np.concatenate([Wc, -Wc]), np.broadcast_to(both, (B, 2 * K)), e0, lo, hi,
+                                   vals, relax)
+            lows.append(lw[:, :K])
+            ups.append(-lw[:, K:])
+        return np.concatenate(lows, axis=1), np.concatenate(ups, axis=1)
+
     def _backward_rows(self, upto: int, L: np.ndarray, box: np.ndarray, bias: np.ndarray, err: np.ndarray,
                        lo: np.ndarray, hi: np.ndarray, vals: list, relax: dict[int, Relaxation]) -> np.ndarray:
         """Lower bounds of ``L[p] v + bias[p]`` over box ``box[p]``, where ``v`` is the input of
@@ -191,7 +216,8 @@ class Chain:
         while i >= 0:
             s = self.steps[i]
             if s.affine:
-                wv = np.take(self._vmax(i, lo, hi, vals) @ self.absW[i].T, box, axis=0)  # (P, d): |W| max|v| of each row's box
+                # (P, d): |W| max|v| of each row's box
+                wv = np.take(self._vmax(i, lo, hi, vals) @ self.absW[i].T, box, axis=0)
                 absL = np.abs(L)
                 bias = bias + L @ s.b
                 err = err + gamma(s.W.shape[0] + 2) * (absL @ self.absb[i] + np.einsum("pd,pd->p", absL, wv))
@@ -256,22 +282,21 @@ class Chain:
         return newL, bias, err
 
     def _start(self, lo: np.ndarray, hi: np.ndarray, known: list | None) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Interval bounds of every value, each activation's input intersected with the
-        bounds ``known`` for it (a list in the order of :attr:`Bounds.pre`, e.g. a parent
-        box's, valid on every sub-box), and the later values' refreshed."""
-        vals = self.interval(lo, hi)
+        """Interval bounds of every value (one forward pass), each activation's input
+        intersected with the bounds ``known`` for it (a list in the order of
+        :attr:`Bounds.pre`, e.g. a parent box's, valid on every sub-box) before it is used."""
         if known is None:
-            return vals
-        k = 0
+            return self.interval(lo, hi)
+        out, k = [], 0
         for i, s in enumerate(self.steps):
-            if s.affine:
-                continue
-            (l0, u0), (kl, ku) = vals[i - 1], known[k]
-            nl = np.maximum(l0, kl)
-            vals[i - 1] = (nl, np.maximum(np.minimum(u0, ku), nl))
-            self._refresh(i, vals)
-            k += 1
-        return vals
+            lo, hi = self._affine_interval(i, lo, hi) if s.affine else s.act.interval([lo], [hi])
+            if i + 1 < len(self.steps) and not self.steps[i + 1].affine:  # an activation's input
+                kl, ku = known[k]
+                lo = np.maximum(lo, kl)
+                hi = np.maximum(np.minimum(hi, ku), lo)
+                k += 1
+            out.append((lo, hi))
+        return out
 
     def crown(self, lo: np.ndarray, hi: np.ndarray, neuron_chunk: int = 64, intermediate: str = "crown",
               known: list | None = None) -> Bounds:
@@ -289,6 +314,7 @@ class Chain:
         vals = self.forward_symbolic(lo, hi) if intermediate == "symbolic" else self._start(lo, hi, known)
         relax: dict[int, Relaxation] = {}
         pre = []
+        refreshed = len(self.steps)  # the values from here on are stale after a tightening
         for i, s in enumerate(self.steps):
             if s.affine:
                 continue
@@ -298,8 +324,14 @@ class Chain:
                 W, b = self.steps[j].W, self.steps[j].b
                 # only the neurons that the bounds so far leave unstable: a stable neuron's
                 # relaxation is exact (ReLU) or nearly (sigmoid, tanh), whatever its bounds
-                bi, ni = np.nonzero((l0 < 0.0) & (u0 > 0.0)) if isinstance(s.act, Relu) else np.nonzero(u0 >= l0)
-                nl, nu = l0.copy(), u0.copy()
+                want = ((l0 < 0.0) & (u0 > 0.0)) if isinstance(s.act, Relu) else (u0 >= l0)
+                if want.mean() > DENSE_SHARE:  # most of them: every neuron, the rows shared by the boxes
+                    lw, uw = self._layer_dense(j, neuron_chunk, lo, hi, vals, relax)
+                    nl = np.maximum(l0, lw)
+                    vals[j] = (nl, np.maximum(np.minimum(u0, uw), nl))
+                    want = want[:0]
+                bi, ni = np.nonzero(want)
+                nl, nu = vals[j][0].copy(), vals[j][1].copy()
                 step = max(1, neuron_chunk * 64)
                 for a in range(0, len(bi), step):
                     pb, pn = bi[a:a + step], ni[a:a + step]
@@ -311,9 +343,14 @@ class Chain:
                     nu[pb, pn] = np.minimum(u0[pb, pn], -lw[P:])
                 vals[j] = (nl, np.maximum(nu, nl))
                 vals[i] = s.act.interval([vals[j][0]], [vals[j][1]])
-                self._refresh(i + 1, vals)
+                # up to the next activation's input: the only values the next layer reads
+                nxt = next((k for k in range(i + 1, len(self.steps)) if not self.steps[k].affine), len(self.steps))
+                self._refresh(i + 1, vals, nxt)
+                refreshed = nxt
             pre.append(vals[j])
             relax[i] = s.act.relax([vals[j][0]], [vals[j][1]])
+        if refreshed < len(self.steps):
+            self._refresh(refreshed, vals)
         # the output: back-substitution from after the last step
         last = len(self.steps)
         m = self.steps[-1].W.shape[0]
@@ -362,8 +399,8 @@ class Chain:
                 C, R, M = Cn, Rn, Mn
                 cl, cu = down(bm - br - e), up(bm + br + e)
             else:
-                l, u = vals[i - 1]
-                r = s.act.relax([l], [u])
+                zl, zu = vals[i - 1]
+                r = s.act.relax([zl], [zu])
                 if not all(((a >= 0.0) & (a <= 1.0)).all() for a in (r.a_lo, r.a_up)):
                     return vals  # the later values keep their interval bounds
                 a_lo, a_up = r.a_lo.T[:, :, None], r.a_up.T[:, :, None]  # (d, B, 1)
@@ -513,10 +550,10 @@ class Chain:
         best a linear bound can give: exact up to rounding)."""
         return all(s.affine for s in self.steps[:j])
 
-    def _refresh(self, start: int, vals: list) -> None:
-        """Interval bounds of the steps from ``start`` on, after a tightening before them,
-        intersected with what was known."""
-        for i in range(start, len(self.steps)):
+    def _refresh(self, start: int, vals: list, stop: int | None = None) -> None:
+        """Interval bounds of the steps from ``start`` on (to ``stop``, excluded), after a
+        tightening before them, intersected with what was known."""
+        for i in range(start, len(self.steps) if stop is None else stop):
             s = self.steps[i]
             lo, hi = vals[i - 1]
             nl, nu = self._affine_interval(i, lo, hi) if s.affine else s.act.interval([lo], [hi])
