@@ -78,14 +78,25 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     return main_verify(cfg, args.json)
 
 
+def _distill_config(args: argparse.Namespace, DistillConfig):
+    """The distillation settings of ``train``'s options; ``--certified-margin`` is in logits
+    for a discrete student, in motor power for a continuous one."""
+    student = args.student or "continuous"
+    margin = {}
+    if args.certified_margin is not None:
+        margin = {"certified_margin" if student == "discrete" else "certified_motor_margin": args.certified_margin}
+    return DistillConfig(student=student, certified_weight=args.certified_weight or 0.0, **margin)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from aquashield.training.distill import DistillConfig
     from aquashield.training.nets import Arch
     from aquashield.training.population import PopulationConfig
     from aquashield.training.train import Algo, TrainConfig, resume_settings, train
 
-    if args.certified_weight is not None and args.algo != "distill":
-        raise ValueError(f"--certified-weight applies to --algo distill, not {args.algo}; drop it")
+    for flag in ("certified_weight", "certified_margin"):
+        if getattr(args, flag) is not None and args.algo != "distill":
+            raise ValueError(f"--{flag.replace('_', '-')} applies to --algo distill, not {args.algo}; drop it")
     if args.student and args.algo != "distill":
         raise ValueError(f"--student applies to --algo distill, not {args.algo}; drop it (a {args.algo} run's "
                          f"action space follows from its algorithm)")
@@ -101,8 +112,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                                   **{k: getattr(args, k) for k in POPULATION_OPTIONS
                                                      if getattr(args, k) is not None}),
                       teacher=Path(args.teacher) if args.teacher else None,
-                      distill=DistillConfig(student=args.student or "continuous",
-                                            certified_weight=args.certified_weight or 0.0),
+                      distill=_distill_config(args, DistillConfig),
                       collision_margin_m=args.collision_margin, leg_brake=args.leg_brake)
     if cfg.verify_timeout_s <= 0:
         raise ValueError(f"--verify-timeout {cfg.verify_timeout_s} must be positive (seconds per property)")
@@ -578,6 +588,9 @@ def _add_train(sub) -> None:
     t.add_argument("--certified-weight", type=_non_negative_float, metavar="W", default=None,
                    help="distill: weight of the certified-training loss, a hinge on sound bounds over sub-boxes "
                         "of the property boxes that grow to the whole box (e.g. 1; default: 0, off)")
+    t.add_argument("--certified-margin", type=_non_negative_float, metavar="M", default=None,
+                   help="distill: by how much the certified loss asks the bounds to clear each property: logits "
+                        "for a discrete student (default: 0.5), motor power for a continuous one (default: 0.05)")
     t.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is no terminal")
     _add_backend(t, "the population's individuals and the verifier's batches are Ray tasks")
     t.set_defaults(func=_cmd_train)

@@ -290,6 +290,25 @@ def test_the_command_line_takes_a_student_for_distill_alone(tmp_path, capsys):
     assert not (tmp_path / "per").exists()
 
 
+def test_the_certified_margin_option_sets_the_students_own_margin():
+    import argparse
+
+    from aquashield.cli import _distill_config, main
+    from aquashield.training.distill import DistillConfig
+
+    def cfg(student, margin):
+        return _distill_config(argparse.Namespace(student=student, certified_weight=1.0, certified_margin=margin),
+                               DistillConfig)
+
+    assert cfg("discrete", 2.0).certified_margin == 2.0
+    assert cfg("discrete", 2.0).certified_motor_margin == DistillConfig.certified_motor_margin
+    assert cfg("continuous", 0.2).certified_motor_margin == 0.2
+    assert cfg(None, None) == DistillConfig(certified_weight=1.0)
+    with pytest.raises(ValueError, match=r"certified_motor_margin=1\.5"):
+        cfg("continuous", 1.5)
+    assert main(["train", "--algo", "ppo", "--certified-margin", "0.1", "--episodes", "1", "--out", "/no/run"]) == 2
+
+
 def test_a_teacher_with_another_action_table_cannot_teach_a_discrete_student(tmp_path):
     model = onnx.load(str(TEACHER))
     for p in model.metadata_props:
