@@ -160,8 +160,14 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     cex = milp_cex
     if unknown.any():
         idx = np.flatnonzero(unknown)
-        # Smear: |coefficient of x_j| in the row's lower bound, times the width of x_j.
-        c = coef[idx] if coef is not None else _finite_gradient(snet, lo[idx], hi[idx], best_row[idx])
+        # Smear: |derivative of the clause's guiding row in x_j| times the width of x_j; on a
+        # chain the exact gradient at the box's centre (it ranks the inputs better than the
+        # bound's own coefficients, which the relaxations of unstable neurons distort)
+        if chain is not None:
+            _, J = chain.jacobian(0.5 * (lo[idx] + hi[idx]))
+            c = J[np.arange(len(idx)), best_row[idx]]
+        else:
+            c = coef[idx] if coef is not None else _finite_gradient(snet, lo[idx], hi[idx], best_row[idx])
         score = np.abs(c) * width[idx]
         score = np.where(width[idx] > 0, score + 1e-300 * width[idx], -1.0)
         split[idx] = score.argmax(axis=1)

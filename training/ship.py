@@ -178,13 +178,17 @@ def ship(cfg: ShipConfig, log=print) -> dict:
         for n, chosen in enumerate(ranked):
             _, _, model, run, summary = chosen
             log(f"chosen {model}" if not refused else f"next best: {model}")
-            if model == run / "policy.onnx":
-                index, report, verification = run / "policy.shield", run / "report", summary.get("verification", [])
+            recorded = summary.get("verification", [])
+            if model == run / "policy.onnx" and recorded and all(
+                    row.get("timeout_s") == cfg.verify_timeout_s for row in recorded):
+                index, report, verification = run / "policy.shield", run / "report", recorded
                 verified_by = "aquashield train (the run's own verification)"
-            else:
+            else:  # another model of the run, or the run's policy verified on another budget
                 from aquashield.training.train import verify_policy
 
-                log(f"verifying {model} (it is not the run's verified policy.onnx)")
+                why = ("its run verified it on another budget" if model == run / "policy.onnx"
+                       else "it is not the run's verified policy.onnx")
+                log(f"verifying {model} ({why})")
                 index, report = stage / f"verified{n}.shield", stage / f"verified{n}_report"
                 # _candidate checked that every run's algorithm makes the policy family cfg.name names
                 verification = verify_policy(model, cfg.name == "discrete", run_scenario(summary),

@@ -94,7 +94,7 @@ def test_bench_bounds_prints_every_method_beside_the_one_box_sweep():
     out = run("bench", "bounds", "--widths", "0.25", "--batch", "32", "--seconds", "0.05", "--rounds", "1")
     assert out.returncode == 0, out.stderr
     rows = [line.split() for line in out.stdout.splitlines() if line.strip().startswith("0.25")]
-    assert [r[1] for r in rows] == ["interval", "crown-ibp", "crown", "sweep", "sweep,"]
+    assert [r[1] for r in rows] == ["interval", "crown-ibp", "crown-ibp,", "crown", "sweep", "sweep,"]
     assert rows[-1][-2] == "1.0x" and all(float(r[-3]) > 0 for r in rows)  # boxes/s, x one box, decided
 
 

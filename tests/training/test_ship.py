@@ -78,7 +78,7 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     chosen_run = Path(prov["command"].split("--out ")[1])
     other = next(r for r in candidates if r != chosen_run)
     ship(ShipConfig([other], "discrete", dest, eval_episodes=4, test_episodes=4, candidates="policy",
-                    min_certified=0.0), log=lambda _m: None)
+                    min_certified=0.0, verify_timeout_s=1.0), log=lambda _m: None)
     assert (dest / "discrete.onnx").read_bytes() == (other / "policy.onnx").read_bytes()
     assert (dest / "discrete_report" / "report.md").read_bytes() == (other / "report" / "report.md").read_bytes()
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]
@@ -110,6 +110,27 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
     assert (tmp_path / "discrete_report" / "report.md").read_text() != (run / "report" / "report.md").read_text()
 
 
+def test_a_runs_policy_verified_on_another_budget_is_verified_again(runs, monkeypatch, tmp_path):
+    """The certificate is taken on the ship's budget: a run verified on another one (or by an
+    older verifier, for its own budget) is verified again."""
+    import aquashield.sim_fmu.evaluate
+
+    candidates, _ = runs
+    run = candidates[0]
+    target = run / "policy.onnx"
+    real = aquashield.sim_fmu.evaluate.evaluate_policy
+
+    def steered(policy, scenario="test", episodes=48, seed=0, shield=None, **kw):
+        out = real(policy, scenario, episodes, seed, shield=shield, **kw)
+        return {**out, "reached": episodes + 1} if Path(policy) == target else out
+
+    monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
+    prov = ship(ShipConfig([run], "discrete", tmp_path, eval_episodes=2, test_episodes=2, verify_timeout_s=2.0,
+                           workers=1, allow_uncertified=True), log=lambda _m: None)
+    assert prov["model"] == relative(target) and "aquashield ship" in prov["verified_by"]
+    assert {v["timeout_s"] for v in prov["verification"]} == {2.0}
+
+
 def test_an_ensemble_of_every_best_k_model_is_verified_tested_and_installed(runs, tmp_path):
     candidates, _ = runs
     prov = ship(ShipConfig(candidates, "discrete", tmp_path, eval_episodes=2, test_episodes=3, candidates="ensemble",
@@ -135,11 +156,11 @@ def test_a_policy_below_the_certified_share_is_refused_with_its_figures(runs, tm
     run = candidates[0]
     with pytest.raises(ShipError, match=r"proven safe on less than 99 % of its property boxes \(theta0 [0-9.]+ %.*"
                                         r"--allow-uncertified"):
-        ship(ShipConfig([run], "discrete", tmp_path / "dest", candidates="policy", eval_episodes=2, test_episodes=2),
-             log=lambda _m: None)
+        ship(ShipConfig([run], "discrete", tmp_path / "dest", candidates="policy", eval_episodes=2, test_episodes=2,
+                        verify_timeout_s=1.0), log=lambda _m: None)
     assert not (tmp_path / "dest" / "discrete.onnx").exists()
     prov = ship(ShipConfig([run], "discrete", tmp_path / "dest", candidates="policy", eval_episodes=2,
-                           test_episodes=2, allow_uncertified=True), log=lambda _m: None)
+                           test_episodes=2, allow_uncertified=True, verify_timeout_s=1.0), log=lambda _m: None)
     cert = prov["certificate"]
     trained = json.loads((run / "summary.json").read_text())["verification"]
     assert cert["certified"] is False and cert["required_share"] == 0.99
@@ -172,7 +193,7 @@ def test_an_uncertified_best_candidate_gives_way_to_the_next_certified_one(runs,
 
     monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
     prov = ship(ShipConfig([candidates[0], certified], "discrete", tmp_path / "dest", candidates="policy",
-                           eval_episodes=2, test_episodes=2), log=lambda _m: None)
+                           eval_episodes=2, test_episodes=2, verify_timeout_s=1.0), log=lambda _m: None)
     assert prov["model"] == relative(certified / "policy.onnx")
     assert prov["certificate"]["certified"] and prov["certificate"]["least_proven_share"] == 1.0
     assert list(prov["refused_uncertified"]) == [relative(first)]
