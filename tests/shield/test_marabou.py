@@ -63,7 +63,7 @@ def test_marabou_agrees_on_sub_boxes_of_the_shipped_properties(policy):
             span = (hi0 - lo0) * width
             lo = lo0 + (hi0 - lo0 - span) * rng.random(lo0.size)
             sub = Spec(prop.name, ((lo, lo + span),), prop.clauses, prop.n_outputs, prop.forbidden_actions)
-            res = verify(net, sub, Method.SYMBOLIC, timeout_s=10, workers=1,
+            res = verify(net, sub, Method.SYMBOLIC, timeout_s=30, workers=1,
                          confirm=ort_confirmer(path, sub, net.inputs))
             if res.outcome is Outcome.UNKNOWN:
                 continue
