@@ -119,7 +119,7 @@ def decide_batch(net: Network, spec: Spec, method: Method, lo: np.ndarray, hi: n
     B, n = lo.shape
     pre = None
     if chain is not None:
-        vals = chain._start(lo, hi, known)
+        vals = chain.interval(lo, hi, known)
         gl, gu = vals[-1]
         pre = [vals[i - 1] for i, s in enumerate(chain.steps) if not s.affine]
     else:

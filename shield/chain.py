@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aquashield.shield.network import Network
-from aquashield.shield.ops import Activation, Affine, Relaxation, Relu, down, gamma, gamma32, up
+from aquashield.shield.ops import U32, Activation, Affine, Relaxation, Relu, down, gamma, up
 
 
 @dataclass(frozen=True)
@@ -114,14 +114,20 @@ class Chain:
         err = gamma(s.W.shape[1] + 4) * (mag + np.abs(c) + r)
         return down(c - r - err), up(c + r + err)
 
-    def interval(self, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Interval bounds of the value after every step, (B, size) each."""
-        out = []
+    def interval(self, lo: np.ndarray, hi: np.ndarray,
+                 known: list | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Interval bounds of the value after every step, (B, size) each; with ``known``,
+        each activation's input intersected with the bounds known for it (a list in the
+        order of :attr:`Bounds.pre`, e.g. a parent box's, valid on every sub-box) before it
+        is used."""
+        out, k = [], 0
         for i, s in enumerate(self.steps):
-            if s.affine:
-                lo, hi = self._affine_interval(i, lo, hi)
-            else:
-                lo, hi = s.act.interval([lo], [hi])
+            lo, hi = self._affine_interval(i, lo, hi) if s.affine else s.act.interval([lo], [hi])
+            if known is not None and i + 1 < len(self.steps) and not self.steps[i + 1].affine:
+                kl, ku = known[k]  # the input of an activation
+                lo = np.maximum(lo, kl)
+                hi = np.maximum(np.minimum(hi, ku), lo)
+                k += 1
             out.append((lo, hi))
         return out
 
@@ -281,23 +287,6 @@ class Chain:
         newL = (Lp @ Wlo + Ln @ Wup).reshape(K, B, n_in)
         return newL, bias, err
 
-    def _start(self, lo: np.ndarray, hi: np.ndarray, known: list | None) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Interval bounds of every value (one forward pass), each activation's input
-        intersected with the bounds ``known`` for it (a list in the order of
-        :attr:`Bounds.pre`, e.g. a parent box's, valid on every sub-box) before it is used."""
-        if known is None:
-            return self.interval(lo, hi)
-        out, k = [], 0
-        for i, s in enumerate(self.steps):
-            lo, hi = self._affine_interval(i, lo, hi) if s.affine else s.act.interval([lo], [hi])
-            if i + 1 < len(self.steps) and not self.steps[i + 1].affine:  # an activation's input
-                kl, ku = known[k]
-                lo = np.maximum(lo, kl)
-                hi = np.maximum(np.minimum(hi, ku), lo)
-                k += 1
-            out.append((lo, hi))
-        return out
-
     def crown(self, lo: np.ndarray, hi: np.ndarray, neuron_chunk: int = 64, intermediate: str = "crown",
               known: list | None = None) -> Bounds:
         """CROWN bounds of the output over boxes (B, n); see the module docstring. With
@@ -305,13 +294,13 @@ class Chain:
         (CROWN-IBP: one back-substitution, from the output, instead of one per layer), with
         ``"symbolic"`` those of :meth:`forward_symbolic` (one forward pass of linear bounds,
         cheap when the inputs are few). ``known``: bounds of the activations' inputs valid on
-        these boxes (:meth:`_start`); only the neurons they and the interval bounds leave
+        these boxes (:meth:`interval`); only the neurons they and the interval bounds leave
         unstable are bounded again."""
         if intermediate not in ("crown", "interval", "symbolic"):
             raise ValueError(f"intermediate={intermediate!r}: 'crown', 'symbolic' or 'interval'")
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         B = lo.shape[0]
-        vals = self.forward_symbolic(lo, hi) if intermediate == "symbolic" else self._start(lo, hi, known)
+        vals = self.forward_symbolic(lo, hi) if intermediate == "symbolic" else self.interval(lo, hi, known)
         relax: dict[int, Relaxation] = {}
         pre = []
         refreshed = len(self.steps)  # the values from here on are stale after a tightening
@@ -327,20 +316,19 @@ class Chain:
                 want = ((l0 < 0.0) & (u0 > 0.0)) if isinstance(s.act, Relu) else (u0 >= l0)
                 if want.mean() > DENSE_SHARE:  # most of them: every neuron, the rows shared by the boxes
                     lw, uw = self._layer_dense(j, neuron_chunk, lo, hi, vals, relax)
-                    nl = np.maximum(l0, lw)
-                    vals[j] = (nl, np.maximum(np.minimum(u0, uw), nl))
-                    want = want[:0]
-                bi, ni = np.nonzero(want)
-                nl, nu = vals[j][0].copy(), vals[j][1].copy()
-                step = max(1, neuron_chunk * 64)
-                for a in range(0, len(bi), step):
-                    pb, pn = bi[a:a + step], ni[a:a + step]
-                    both = np.concatenate([b[pn], -b[pn]])  # lower bounds of z and of -z in one pass
-                    lw = self._backward_rows(j, np.concatenate([W[pn], -W[pn]]), np.concatenate([pb, pb]), both,
-                                             gamma(2) * np.abs(both), lo, hi, vals, relax)
-                    P = len(pb)
-                    nl[pb, pn] = np.maximum(l0[pb, pn], lw[:P])
-                    nu[pb, pn] = np.minimum(u0[pb, pn], -lw[P:])
+                    nl, nu = np.maximum(l0, lw), np.minimum(u0, uw)
+                else:
+                    nl, nu = l0.copy(), u0.copy()
+                    bi, ni = np.nonzero(want)
+                    step = max(1, neuron_chunk * 64)
+                    for a in range(0, len(bi), step):
+                        pb, pn = bi[a:a + step], ni[a:a + step]
+                        both = np.concatenate([b[pn], -b[pn]])  # lower bounds of z and of -z in one pass
+                        lw = self._backward_rows(j, np.concatenate([W[pn], -W[pn]]), np.concatenate([pb, pb]),
+                                                 both, gamma(2) * np.abs(both), lo, hi, vals, relax)
+                        P = len(pb)
+                        nl[pb, pn] = np.maximum(l0[pb, pn], lw[:P])
+                        nu[pb, pn] = np.minimum(u0[pb, pn], -lw[P:])
                 vals[j] = (nl, np.maximum(nu, nl))
                 vals[i] = s.act.interval([vals[j][0]], [vals[j][1]])
                 # up to the next activation's input: the only values the next layer reads
@@ -401,7 +389,7 @@ class Chain:
             else:
                 zl, zu = vals[i - 1]
                 r = s.act.relax([zl], [zu])
-                if not all(((a >= 0.0) & (a <= 1.0)).all() for a in (r.a_lo, r.a_up)):
+                if not _unit_slopes(r):
                     return vals  # the later values keep their interval bounds
                 a_lo, a_up = r.a_lo.T[:, :, None], r.a_up.T[:, :, None]  # (d, B, 1)
                 Al, Au = a_lo * (C - R), a_up * (C + R)
@@ -420,8 +408,8 @@ class Chain:
             ol, ou = vals[i]
             nl = np.maximum(ol, sl)
             vals[i] = (nl, np.maximum(np.minimum(ou, su), nl))
-            if i + 1 < len(self.steps):
-                self._refresh(i + 1, vals)
+            if i + 1 < len(self.steps):  # the next step's interval bounds from these; it tightens its own in turn
+                self._refresh(i + 1, vals, i + 2)
         return vals
 
     def crown_ibp(self, lo: np.ndarray, hi: np.ndarray, chunk: int = 256, known: list | None = None) -> Bounds:
@@ -442,14 +430,14 @@ class Chain:
         slopes leave [0, 1]."""
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         B = lo.shape[0]
-        vals = self._start(lo, hi, known)
+        vals = self.interval(lo, hi, known)
         relax: dict[int, Relaxation] = {}
         pre = []
         for i, s in enumerate(self.steps):
             if not s.affine:
                 pre.append(vals[i - 1])
                 r = relax[i] = s.act.relax([vals[i - 1][0]], [vals[i - 1][1]])
-                if not all(((a >= 0.0) & (a <= 1.0)).all() for a in (r.a_lo, r.a_up)):
+                if not _unit_slopes(r):
                     return self.crown(lo, hi, intermediate="interval")
         # the affine steps after the last activation: one shared map (K, d) and bias, in float64
         m = self.steps[-1].W.shape[0]
@@ -492,7 +480,7 @@ class Chain:
         """The float32 back-substitution of :meth:`crown_ibp` from step ``last`` (an
         activation) down to the boxes: (B, K) value before rounding bounds, (B, K) bound of
         its rounding errors, (K, B, n) coefficients on the input."""
-        u = 2.0 ** -24
+        u = U32
         B = lo.shape[0]
         K = L.shape[0]
         bias = np.zeros((K, B))
@@ -510,7 +498,7 @@ class Chain:
                     Lb = (Lb.reshape(K * B, d) @ s.W).reshape(K, B, s.W.shape[1])
                     M = up((M @ self.absW[i]) * (1.0 + gamma(d + 2)))
                     continue
-                g = gamma32(d + 2) + 2 * u
+                g = gamma(d + 2, U32) + 2 * u
                 bias += Lb @ s.b.astype(np.float32)
                 Mn = up((M @ self.absW[i]) * (1.0 + g))
                 err += g * (vin @ Mn.T + (M @ self.absb[i])[None, :])
@@ -534,7 +522,7 @@ class Chain:
             cmag = np.abs(r.c_lo) + 2.0 * np.abs(r.c_up)  # |c_up| + |c_lo - c_up| <= this
             # slopes 0 and 1 (stable ReLUs) are exact in float32, and so are their products
             inexact = ~(((r.a_lo == 0.0) | (r.a_lo == 1.0)) & ((r.a_up == 0.0) | (r.a_up == 1.0)))
-            err += 16 * u * ((vin * inexact) @ M.T) + (gamma32(d + 4) + 4 * u) * (cmag @ M.T)
+            err += 16 * u * ((vin * inexact) @ M.T) + (gamma(d + 4, U32) + 4 * u) * (cmag @ M.T)
             M = up(M * (1.0 + 16 * u))
             Lb = G
         mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
@@ -595,6 +583,12 @@ class Chain:
                 J = (J.reshape(P, m, -1) * slopes[k][:, None, :]).reshape(P * m, -1)
         J = J.reshape(P, m, -1)
         return v, J
+
+
+def _unit_slopes(r: Relaxation) -> bool:
+    """Whether every slope of a relaxation lies in [0, 1] (a relaxation step then never grows
+    a coefficient, which the shared majorants of the rounding bounds rely on)."""
+    return all(((a >= 0.0) & (a <= 1.0)).all() for a in (r.a_lo, r.a_up))
 
 
 def is_relu_chain(chain: Chain) -> bool:

@@ -78,18 +78,14 @@ from typing import ClassVar
 import numpy as np
 
 U = 2.0 ** -53
+U32 = 2.0 ** -24
 ACT_MARGIN = 64 * U
 """Absolute widening of sigmoid/tanh values and relaxation lines (values are O(1))."""
 
 
-def gamma(n: int) -> float:
-    """Twice Higham's gamma_n: covers the rounding of n-term sums and of the bound itself."""
-    return 2.0 * n * U / (1.0 - n * U)
-
-
-def gamma32(n: int) -> float:
-    """:func:`gamma` for float32 arithmetic (``u = 2**-24``)."""
-    u = 2.0 ** -24
+def gamma(n: int, u: float = U) -> float:
+    """Twice Higham's gamma_n: covers the rounding of n-term sums and of the bound itself
+    (``u``: the unit roundoff, :data:`U` for float64, :data:`U32` for float32)."""
     return 2.0 * n * u / (1.0 - n * u)
 
 

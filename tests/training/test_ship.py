@@ -84,14 +84,11 @@ def test_the_best_model_on_the_evaluation_targets_is_installed(runs):
     assert not [p for p in dest.iterdir() if p.name.startswith(".")]
 
 
-def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tmp_path):
-    """The selection is steered to a model in best/ (the real evaluation is tested above); the
-    real verifier must then make its index and report."""
+def _steer_to(monkeypatch, target: Path) -> None:
+    """The real evaluation, with ``target`` reaching one target more than it has episodes, so
+    that the selection picks it."""
     import aquashield.sim_fmu.evaluate
 
-    candidates, _ = runs
-    run = candidates[0]
-    target = _models(run)[1]
     real = aquashield.sim_fmu.evaluate.evaluate_policy
 
     def steered(policy, scenario="test", episodes=48, seed=0, shield=None, **kw):
@@ -99,6 +96,15 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
         return {**out, "reached": episodes + 1} if Path(policy) == target else out
 
     monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
+
+
+def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tmp_path):
+    """The selection is steered to a model in best/ (the real evaluation is tested above); the
+    real verifier must then make its index and report."""
+    candidates, _ = runs
+    run = candidates[0]
+    target = _models(run)[1]
+    _steer_to(monkeypatch, target)
     prov = ship(ShipConfig([run], "discrete", tmp_path, eval_episodes=2, test_episodes=2, verify_timeout_s=1.0,
                            workers=1, allow_uncertified=True), log=lambda _m: None)
     assert prov["model"] == relative(target) and "aquashield ship" in prov["verified_by"]
@@ -113,18 +119,10 @@ def test_a_chosen_best_k_model_is_verified_before_it_ships(runs, monkeypatch, tm
 def test_a_runs_policy_verified_on_another_budget_is_verified_again(runs, monkeypatch, tmp_path):
     """The certificate is taken on the ship's budget: a run verified on another one (or by an
     older verifier, for its own budget) is verified again."""
-    import aquashield.sim_fmu.evaluate
-
     candidates, _ = runs
     run = candidates[0]
     target = run / "policy.onnx"
-    real = aquashield.sim_fmu.evaluate.evaluate_policy
-
-    def steered(policy, scenario="test", episodes=48, seed=0, shield=None, **kw):
-        out = real(policy, scenario, episodes, seed, shield=shield, **kw)
-        return {**out, "reached": episodes + 1} if Path(policy) == target else out
-
-    monkeypatch.setattr(aquashield.sim_fmu.evaluate, "evaluate_policy", steered)
+    _steer_to(monkeypatch, target)
     prov = ship(ShipConfig([run], "discrete", tmp_path, eval_episodes=2, test_episodes=2, verify_timeout_s=2.0,
                            workers=1, allow_uncertified=True), log=lambda _m: None)
     assert prov["model"] == relative(target) and "aquashield ship" in prov["verified_by"]
